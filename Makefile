@@ -1,0 +1,34 @@
+# dqn_patrol: `make train` trains one agent, `make test` runs the tests; both set up .venv first.
+PY      := .venv/bin/python
+STAMP   := .venv/.installed
+ARGS    ?=
+
+.PHONY: install train test lint tensorboard clean
+
+install: $(STAMP)
+
+# Idempotent: reruns only when pyproject.toml changes. torch is pinned to the CPU wheel (2.13.0) first,
+# so nothing pulls a multi-GB CUDA build.
+$(STAMP): pyproject.toml
+	test -x $(PY) || python3 -m venv .venv
+	$(PY) -m pip install -q --upgrade pip
+	$(PY) -m pip install -q torch==2.13.0
+	$(PY) -m pip install -q -e '.[dev]'
+	touch $(STAMP)
+
+train: install
+	$(PY) -m dqn_patrol.train $(ARGS)
+
+test: install
+	$(PY) -m pytest
+
+lint: install
+	$(PY) -m ruff check dqn_patrol tests experiments
+	$(PY) -m ruff format --check dqn_patrol tests experiments
+	$(PY) -m mypy
+
+tensorboard: install
+	.venv/bin/tensorboard --logdir $(or $(LOGDIR),outputs)
+
+clean:
+	rm -rf outputs multirun .pytest_cache .mypy_cache .ruff_cache

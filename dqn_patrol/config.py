@@ -1,0 +1,186 @@
+"""Typed, documented configuration: the dataclass schemas behind ``conf/`` (Hydra's ConfigStore).
+
+Every field says where its default comes from: Table 1 of the paper, the tutorial DQN code whose names Table 1
+uses (``memory_size``, ``replace_target_iter``, learning every 5 steps after 200, RMSProp), or our choice.
+:func:`validate` checks every range and raises :class:`ConfigError` with a one-line message naming the key.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from hydra.core.config_store import ConfigStore
+from omegaconf import II, MISSING
+
+from dqn_patrol.agent import OPTIMIZERS
+from dqn_patrol.env import OBSERVATIONS
+from dqn_patrol.maps import BUILTIN_MAPS
+
+VARIANTS = ("dqn", "mu05", "mu1e6", "changeable")
+
+
+class ConfigError(ValueError):
+    """A config value out of range; the message names the key and what is allowed."""
+
+
+@dataclass
+class VariantConfig:
+    """One column of Table 2 (a file in ``conf/variant/``)."""
+
+    name: str = MISSING
+    """dqn (mu = 0), mu05 (0.5), mu1e6 (1e-6) or changeable (1e-6, then 0)."""
+    mu: float = MISSING
+    """The bonus of eq. (7) for this variant."""
+    mu_switch_step: int | None = None
+    """Learning step from which mu is 0 (section 4.3's "changeable mu"); null keeps mu fixed."""
+
+
+@dataclass
+class EnvConfig:
+    map: str = "ring30"
+    """ring30 (Figure 5), corridor30 (Figure 6) or the path of an ASCII map file."""
+    observation: str = "ptz"
+    """ptz: camera window + relative target (section 3.1); coords: relative target only (the tutorial code)."""
+    segments: int = 16
+    """Targets round the loop (section 3.2), about 6 cells apart on ring30; 1 = plain DQN ablation."""
+    actions: int = 4
+    """4 moves, or 8 with diagonals."""
+    view_size: int = 5
+    """Side of the PTZ window in cells (odd); our choice, the paper gives none."""
+    max_episode_steps: int = 200
+    """Step cap of one episode (truncation, not a terminal)."""
+    map_seed: int = 0
+    """Seed of corridor30's random obstacles (a fixed map by default, like Figure 6)."""
+    obstacles: int = 12
+    """Random obstacles placed in corridor30."""
+
+
+@dataclass
+class AgentConfig:
+    lr: float = 0.01
+    """Learning rate alpha (Table 1)."""
+    gamma: float = 0.9
+    """Reward decay gamma (Table 1)."""
+    batch_size: int = 32
+    """Minibatch size (Table 1)."""
+    epsilon_greedy: float = 0.9
+    """P(greedy action) (Table 1, in the tutorial code's convention: 10% random actions)."""
+    memory_size: int = 2000
+    """Replay memory capacity N (tutorial code)."""
+    replace_target_iter: int = 200
+    """Learning steps between Target_net <- Eval_net copies (tutorial code)."""
+    learn_every: int = 5
+    """Environment steps per learning step (tutorial code: every 5 steps)."""
+    learn_start: int = 200
+    """Environment steps stored before the first learning step (tutorial code: after 200)."""
+    hidden: list[int] = field(default_factory=lambda: [64, 64])
+    """Hidden layer widths of Eval_net / Target_net (our choice, the paper gives none)."""
+    optimizer: str = "rmsprop"
+    """rmsprop (tutorial code) or adam."""
+
+
+@dataclass
+class TrainConfig:
+    max_episodes: int = 10000
+    """Episode budget M (Table 1: 10,000)."""
+    max_env_steps: int | None = None
+    """Environment step budget; null = no cap."""
+    stop_on_loop: bool = True
+    """Stop once the greedy policy patrols the whole loop; false runs the whole budget."""
+    eval_every: int = 10
+    """Episodes between greedy patrols that test for a completed loop."""
+    log_every: int = 50
+    """Learning steps between TensorBoard points (loss is averaged over them)."""
+    checkpoint_every: int | None = None
+    """Environment steps between resumable checkpoints; null = only at the end."""
+    progress: bool = True
+    """Show a progress bar."""
+
+
+@dataclass
+class Config:
+    variant: VariantConfig = field(default_factory=VariantConfig)
+    mu: float = II("variant.mu")
+    """The bonus of eq. (7); defaults to the variant's, ``mu=FLOAT`` overrides it."""
+    seed: int = 0
+    """Seeds the networks, the replay sampling and the exploration (each its own stream)."""
+    device: str = "cpu"
+    """cpu or cuda (tests and determinism guarantees are on the CPU)."""
+    env: EnvConfig = field(default_factory=EnvConfig)
+    agent: AgentConfig = field(default_factory=AgentConfig)
+    train: TrainConfig = field(default_factory=TrainConfig)
+
+
+def register_configs() -> None:
+    ConfigStore.instance().store(name="base_config", node=Config)
+
+
+def _check(ok: bool, key: str, value: object, allowed: str) -> None:
+    if not ok:
+        raise ConfigError(f"{key}={value}: {allowed}")
+
+
+def _finite(x: float) -> bool:
+    return isinstance(x, int | float) and math.isfinite(x)
+
+
+def validate(cfg: Config) -> None:
+    """Raise :class:`ConfigError` for the first value out of range."""
+    _check(cfg.variant.name in VARIANTS, "variant", cfg.variant.name, f"allowed {', '.join(VARIANTS)}")
+    _check(_finite(cfg.mu) and 0.0 <= cfg.mu <= 1.0, "mu", cfg.mu, "must be a number in [0, 1] (eq. (7))")
+    sw = cfg.variant.mu_switch_step
+    _check(sw is None or sw >= 0, "variant.mu_switch_step", sw, "must be >= 0 or null")
+    _check(cfg.device == "cpu" or cfg.device.startswith("cuda"), "device", cfg.device, "allowed cpu, cuda, cuda:N")
+    e = cfg.env
+    _check(
+        e.map in BUILTIN_MAPS or Path(e.map).is_file(),
+        "env.map",
+        e.map,
+        "use ring30, corridor30 or the path of an existing ASCII map file",
+    )
+    _check(e.observation in OBSERVATIONS, "env.observation", e.observation, f"allowed {', '.join(OBSERVATIONS)}")
+    _check(e.segments >= 1, "env.segments", e.segments, "must be >= 1")
+    _check(e.actions in (4, 8), "env.actions", e.actions, "allowed 4 or 8")
+    _check(e.view_size >= 1 and e.view_size % 2 == 1, "env.view_size", e.view_size, "must be an odd number >= 1")
+    _check(e.max_episode_steps >= 1, "env.max_episode_steps", e.max_episode_steps, "must be >= 1")
+    _check(e.obstacles >= 0, "env.obstacles", e.obstacles, "must be >= 0")
+    a = cfg.agent
+    _check(_finite(a.lr) and a.lr > 0, "agent.lr", a.lr, "must be a positive number")
+    _check(_finite(a.gamma) and 0.0 <= a.gamma <= 1.0, "agent.gamma", a.gamma, "must be in [0, 1]")
+    _check(a.batch_size >= 1, "agent.batch_size", a.batch_size, "must be a positive integer")
+    _check(
+        _finite(a.epsilon_greedy) and 0.0 <= a.epsilon_greedy <= 1.0,
+        "agent.epsilon_greedy",
+        a.epsilon_greedy,
+        "must be in [0, 1] (the probability of the greedy action)",
+    )
+    _check(a.memory_size >= 1, "agent.memory_size", a.memory_size, "must be a positive integer")
+    _check(a.replace_target_iter >= 1, "agent.replace_target_iter", a.replace_target_iter, "must be >= 1")
+    _check(a.learn_every >= 1, "agent.learn_every", a.learn_every, "must be >= 1")
+    _check(a.learn_start >= 0, "agent.learn_start", a.learn_start, "must be >= 0")
+    _check(len(a.hidden) >= 1 and all(u >= 1 for u in a.hidden), "agent.hidden", a.hidden, "positive widths")
+    _check(a.optimizer in OPTIMIZERS, "agent.optimizer", a.optimizer, f"allowed {', '.join(OPTIMIZERS)}")
+    t = cfg.train
+    _check(t.max_episodes >= 0, "train.max_episodes", t.max_episodes, "must be >= 0")
+    _check(t.max_env_steps is None or t.max_env_steps >= 0, "train.max_env_steps", t.max_env_steps, ">= 0 or null")
+    _check(t.eval_every >= 1, "train.eval_every", t.eval_every, "must be >= 1")
+    _check(t.log_every >= 1, "train.log_every", t.log_every, "must be >= 1")
+    ce = t.checkpoint_every
+    _check(ce is None or ce >= 1, "train.checkpoint_every", ce, "must be >= 1 or null")
+
+
+CONF_DIR = Path(__file__).resolve().parent.parent / "conf"
+
+
+def compose_config(overrides: list[str] | None = None) -> Config:
+    """The config ``python -m dqn_patrol.train OVERRIDES`` would run, for notebooks and tests."""
+    from hydra import compose, initialize_config_dir
+    from omegaconf import OmegaConf
+
+    register_configs()
+    with initialize_config_dir(config_dir=str(CONF_DIR), version_base=None):
+        dcfg = compose("config", overrides=list(overrides or []))
+    cfg: Config = OmegaConf.to_object(dcfg)  # type: ignore[assignment]
+    return cfg

@@ -1,0 +1,262 @@
+"""The patrol ring as a Gymnasium environment (pure numpy).
+
+Description
+    A patrol robot drives once round a closed route on a grid (section 3.2, Figures 5 and 6). The loop is
+    split into segments: the robot starts at S and must reach the first target; a reached target becomes the
+    next segment's start, the next target lies forward along the route, and the free cell just behind the
+    reached target on the route becomes an obstacle (a *blocked* cell) so the robot cannot turn back. The
+    last target is S itself; it counts only once the robot has driven round the core (winding number != 0),
+    so that with ``segments=1`` (the plain-DQN ablation) stepping off S and back is not a patrol.
+
+Action Space
+    ``Discrete(4)``: up, down, left, right; ``actions=8`` adds the diagonals (no corner cutting).
+
+Observation
+    ``observation="ptz"``: the PTZ camera view, a ``view_size`` x ``view_size`` window of the grid centred on
+    the robot in three channels (map obstacles, incl. outside the grid; blocked cells; the target when in
+    view), flattened channel-major, followed by the target's position relative to the robot
+    ``(d_row / (H - 1), d_col / (W - 1))``. ``observation="coords"``: the relative position alone, as in the
+    tutorial maze code the paper builds on. A ``Box(-1, 1)`` of float32.
+
+Rewards
+    Eq. (7): -1 for driving into an obstacle, +1 on the target, ``mu`` on a cell whose 3x3 block holds no
+    obstacle, 0 otherwise (see :mod:`dqn_patrol.reward`).
+
+Termination
+    ``terminated`` on a collision (the next episode starts at the current segment's start) and on reaching the
+    target (the next episode starts the next segment there; after the last target, the patrol restarts).
+    ``truncated`` after ``max_episode_steps`` steps; the next episode restarts the current segment.
+    ``reset(seed=...)`` or ``reset(options={"restart": True})`` restarts the whole patrol;
+    ``reset(options={"start": (row, col)})`` places the robot on that free cell.
+
+Registered Configurations
+    ``dqn_patrol/PatrolRing-v0``; keyword arguments: ``map`` (``ring30``, ``corridor30`` or an ASCII file),
+    ``mu``, ``segments``, ``observation``, ``actions``, ``view_size``, ``max_episode_steps``, ``map_seed``,
+    ``obstacles``.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from dqn_patrol.maps import MOVES_4, MOVES_8, Cell, PatrolMap, build_route, crossing, legal_move, load_map
+from dqn_patrol.reward import OBSTACLE_REWARD, TARGET_REWARD, bonus_mask
+
+OBSERVATIONS = ("ptz", "coords")
+
+
+class PatrolRingEnv(gym.Env[np.ndarray, np.int64]):
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 8}
+
+    def __init__(
+        self,
+        map: str | PatrolMap = "ring30",  # noqa: A002 - the paper's and the config's name
+        mu: float = 0.0,
+        segments: int = 16,
+        observation: str = "ptz",
+        actions: int = 4,
+        view_size: int = 5,
+        max_episode_steps: int = 200,
+        map_seed: int = 0,
+        obstacles: int = 12,
+        render_mode: str | None = None,
+    ) -> None:
+        if observation not in OBSERVATIONS:
+            raise ValueError(f"env.observation={observation!r}: allowed {', '.join(OBSERVATIONS)}")
+        if actions not in (4, 8):
+            raise ValueError(f"env.actions={actions}: allowed 4 or 8")
+        if view_size < 1 or view_size % 2 == 0:
+            raise ValueError(f"env.view_size={view_size}: must be an odd number >= 1")
+        if segments < 1:
+            raise ValueError(f"env.segments={segments}: must be >= 1")
+        if max_episode_steps < 1:
+            raise ValueError(f"env.max_episode_steps={max_episode_steps}: must be >= 1")
+        self.pmap = map if isinstance(map, PatrolMap) else load_map(map, map_seed, obstacles)
+        self.moves = MOVES_4 if actions == 4 else MOVES_8
+        self.route = build_route(self.pmap, segments, self.moves)
+        self.mu = float(mu)
+        self.observation_kind = observation
+        self.view_size = view_size
+        self.max_episode_steps = max_episode_steps
+        self.render_mode = render_mode
+
+        h, w = self.pmap.grid.shape
+        self._scale = np.array([1.0 / max(h - 1, 1), 1.0 / max(w - 1, 1)], dtype=np.float32)
+        obs_dim = 2 + (3 * view_size * view_size if observation == "ptz" else 0)
+        self.observation_space = gym.spaces.Box(-1.0, 1.0, shape=(obs_dim,), dtype=np.float32)
+        self.action_space = gym.spaces.Discrete(len(self.moves))
+        self._restart_patrol()
+
+    # ------------------------------------------------------------------------------------------ state
+
+    @property
+    def grid(self) -> np.ndarray:
+        """The grid as it is now: 1 = obstacle (map obstacles and blocked cells)."""
+        return self._grid
+
+    @property
+    def blocked(self) -> np.ndarray:
+        """Boolean (H, W): the cells blocked so far by the target-point function (section 3.2)."""
+        return self._blocked
+
+    @property
+    def agent_pos(self) -> Cell:
+        return self._pos
+
+    @property
+    def target(self) -> Cell:
+        return self.route.cells[self.route.targets[self.segment]]
+
+    @property
+    def segment_start(self) -> Cell:
+        return self.route.cells[self.route.targets[self.segment - 1]] if self.segment else self.pmap.start
+
+    @property
+    def num_segments(self) -> int:
+        return len(self.route.targets)
+
+    def _restart_patrol(self) -> None:
+        self.segment = 0
+        self._grid = self.pmap.grid.copy()
+        self._blocked = np.zeros(self._grid.shape, dtype=bool)
+        self._seg_winding = 0
+        self._reached = False
+        self._loop_done = False
+        self._refresh_grid()
+        self._place(self.pmap.start)
+
+    def _place(self, cell: Cell) -> None:
+        self._terminated = False
+        self._pos = cell
+        self._winding = self._seg_winding
+        self._steps = 0
+
+    def _refresh_grid(self) -> None:
+        """Recompute what depends on the grid; runs only when a cell is blocked."""
+        r = self.view_size // 2
+        self._bonus = bonus_mask(self._grid)
+        self._pad_walls = np.pad(self.pmap.grid, r, constant_values=1).astype(np.float32)
+        self._pad_blocked = np.pad(self._blocked, r, constant_values=0).astype(np.float32)
+
+    def _advance_segment(self) -> None:
+        """Section 3.2: the reached target becomes the start; block the route cell just behind it."""
+        t = self.route.targets[self.segment]
+        behind = self.route.cells[t - 1]
+        # Never block a cell the route still needs ahead (a route may pass a cell twice, e.g. a spur to S).
+        if behind not in self.route.cells[t:]:
+            self._grid[behind] = 1
+            self._blocked[behind] = True
+            self._refresh_grid()
+        self._seg_winding = self._winding
+        self.segment += 1
+
+    # -------------------------------------------------------------------------------------- gym API
+
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[np.ndarray, dict[str, Any]]:
+        super().reset(seed=seed)
+        options = options or {}
+        if seed is not None or options.get("restart") or self._loop_done:
+            self._restart_patrol()
+        elif self._reached:
+            self._advance_segment()
+            self._reached = False
+        start = options.get("start")
+        if start is not None:
+            cell = (int(start[0]), int(start[1]))
+            h, w = self._grid.shape
+            if not (0 <= cell[0] < h and 0 <= cell[1] < w) or self._grid[cell]:
+                raise ValueError(f"reset option start={start}: not a free cell of the grid")
+            self._place(cell)
+        else:
+            self._place(self.segment_start)
+        return self.observe(), {"segment": self.segment}
+
+    def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+        if self._terminated:
+            raise RuntimeError("step() after the episode terminated: call reset() first")
+        self._steps += 1
+        nxt = legal_move(self._grid, self._pos, self.moves[int(action)])
+        collision = reached = False
+        if nxt is None:
+            reward, collision = OBSTACLE_REWARD, True
+        else:
+            self._winding += crossing(self._pos, nxt, self.route.hole)
+            self._pos = nxt
+            last = self.segment == len(self.route.targets) - 1
+            if nxt == self.target and (not last or self._winding != 0):
+                reward, reached = TARGET_REWARD, True
+            else:
+                reward = self.mu if self._bonus[nxt] else 0.0
+        terminated = collision or reached
+        truncated = not terminated and self._steps >= self.max_episode_steps
+        loop_done = reached and self.segment == len(self.route.targets) - 1
+        self._reached = reached and not loop_done
+        self._loop_done = loop_done
+        self._terminated = terminated
+        info = {
+            "segment": self.segment,
+            "collision": collision,
+            "target_reached": reached,
+            "loop_completed": loop_done,
+        }
+        return self.observe(), reward, terminated, truncated, info
+
+    def observe(self) -> np.ndarray:
+        """The observation of the current state (also used to resume an episode from a checkpoint)."""
+        rel = (np.array(self.target, dtype=np.float32) - np.array(self._pos, dtype=np.float32)) * self._scale
+        if self.observation_kind == "coords":
+            return rel
+        v, (r, c) = self.view_size, self._pos
+        target = np.zeros((v, v), dtype=np.float32)
+        dr, dc = self.target[0] - r + v // 2, self.target[1] - c + v // 2
+        if 0 <= dr < v and 0 <= dc < v:
+            target[dr, dc] = 1.0
+        walls = self._pad_walls[r : r + v, c : c + v]
+        blocked = self._pad_blocked[r : r + v, c : c + v]
+        return np.concatenate((walls.ravel(), blocked.ravel(), target.ravel(), rel))
+
+    def state_dict(self) -> dict[str, Any]:
+        """The curriculum and the robot: everything a checkpoint needs to resume mid-episode."""
+        return {
+            "segment": self.segment,
+            "grid": self._grid.copy(),
+            "blocked": self._blocked.copy(),
+            "seg_winding": self._seg_winding,
+            "reached": self._reached,
+            "loop_done": self._loop_done,
+            "pos": self._pos,
+            "winding": self._winding,
+            "steps": self._steps,
+            "terminated": self._terminated,
+            "mu": self.mu,
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        if state["grid"].shape != self._grid.shape:
+            raise ValueError("env state is for a grid of another shape")
+        self.segment = int(state["segment"])
+        self._grid = state["grid"].copy()
+        self._blocked = state["blocked"].copy()
+        self._seg_winding = int(state["seg_winding"])
+        self._reached, self._loop_done = bool(state["reached"]), bool(state["loop_done"])
+        self._pos = (int(state["pos"][0]), int(state["pos"][1]))
+        self._winding, self._steps = int(state["winding"]), int(state["steps"])
+        self._terminated = bool(state["terminated"])
+        self.mu = float(state["mu"])
+        self._refresh_grid()
+
+    def render(self) -> np.ndarray | None:  # type: ignore[override]
+        """An RGB image: white free, black obstacles, blue blocked, yellow target, red robot."""
+        if self.render_mode != "rgb_array":
+            return None
+        img = np.full((*self._grid.shape, 3), 255, dtype=np.uint8)
+        img[self.pmap.grid == 1] = (0, 0, 0)
+        img[self._blocked] = (40, 90, 230)
+        img[self.target] = (240, 200, 0)
+        img[self._pos] = (220, 30, 30)
+        return np.kron(img, np.ones((8, 8, 1), dtype=np.uint8))

@@ -1,0 +1,39 @@
+"""The reward and punishment function of eq. (7), section 3.3.
+
+    r(i, j) = -1   if (i, j) is an obstacle
+               1   if (i, j) is the target point
+              mu   if no cell of the 3x3 block centred on (i, j) is an obstacle
+               0   otherwise
+
+Cells outside the grid count as obstacles. Blocked cells (section 3.2) are obstacles from the moment they
+are blocked, so they also take the bonus away from their neighbours.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+OBSTACLE_REWARD = -1.0
+TARGET_REWARD = 1.0
+
+
+def bonus_mask(grid: np.ndarray) -> np.ndarray:
+    """Boolean (H, W): the cells whose 3x3 block holds no obstacle, i.e. where eq. (7) pays mu."""
+    padded = np.pad(grid, 1, constant_values=1)
+    h, w = grid.shape
+    blocked = np.zeros((h, w), dtype=bool)
+    for dr in range(3):
+        for dc in range(3):
+            blocked |= padded[dr : dr + h, dc : dc + w] == 1
+    return ~blocked
+
+
+def reward(grid: np.ndarray, cell: tuple[int, int], target: tuple[int, int], mu: float) -> float:
+    """Eq. (7) for the cell the robot moved onto (a direct, unoptimised reading for tests and docs)."""
+    h, w = grid.shape
+    r, c = cell
+    if not (0 <= r < h and 0 <= c < w) or grid[r, c]:
+        return OBSTACLE_REWARD
+    if cell == target:
+        return TARGET_REWARD
+    return mu if bonus_mask(grid)[r, c] else 0.0

@@ -1,0 +1,118 @@
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from dqn_patrol.agent import DQNAgent, td_target
+from dqn_patrol.replay import Batch
+from dqn_patrol.schedule import mu_at
+
+
+def make_agent(**kw) -> DQNAgent:
+    args = {
+        "obs_dim": 4,
+        "n_actions": 3,
+        "hidden": [8],
+        "lr": 0.01,
+        "gamma": 0.9,
+        "epsilon_greedy": 0.9,
+        "replace_target_iter": 3,
+        "optimizer": "rmsprop",
+        "rng": np.random.default_rng(0),
+    }
+    args.update(kw)
+    torch.manual_seed(0)
+    return DQNAgent(**args)
+
+
+def force_preference(agent: DQNAgent, action: int) -> None:
+    """Dopamine-style mock: a network whose output prefers one action whatever the input."""
+    with torch.no_grad():
+        for p in agent.eval_net.parameters():
+            p.zero_()
+        agent.eval_net.net[-1].bias[action] = 1.0
+
+
+def test_td_target_terminal_and_non_terminal():
+    rewards = torch.tensor([1.0, 0.5, -1.0])
+    next_q = torch.tensor([[2.0, 3.0], [1.0, -4.0], [7.0, 7.0]])
+    terminated = torch.tensor([True, False, True])
+    y = td_target(rewards, next_q, terminated, gamma=0.9)
+    torch.testing.assert_close(y, torch.tensor([1.0, 0.5 + 0.9 * 1.0, -1.0]))
+
+
+def test_epsilon_greedy_is_the_probability_of_the_greedy_action():
+    agent = make_agent(epsilon_greedy=0.9)
+    force_preference(agent, 2)
+    obs = np.zeros(4, np.float32)
+    actions = np.array([agent.act(obs) for _ in range(4000)])
+    # greedy with p = 0.9, plus 1/3 of the 10% random actions: P(a = 2) = 0.9 + 0.1 / 3
+    assert abs((actions == 2).mean() - (0.9 + 0.1 / 3)) < 0.02
+    always = make_agent(epsilon_greedy=1.0)
+    force_preference(always, 1)
+    assert all(always.act(obs) == 1 for _ in range(200))
+    never = make_agent(epsilon_greedy=0.0)
+    force_preference(never, 1)
+    assert abs(np.mean([never.act(obs) == 1 for _ in range(3000)]) - 1 / 3) < 0.03
+
+
+def batch(n=8, seed=0) -> Batch:
+    rng = np.random.default_rng(seed)
+    return Batch(
+        rng.normal(size=(n, 4)).astype(np.float32),
+        rng.integers(0, 3, n),
+        rng.normal(size=n).astype(np.float32),
+        rng.normal(size=(n, 4)).astype(np.float32),
+        rng.random(n) < 0.3,
+    )
+
+
+def test_target_net_is_synced_every_replace_target_iter_learning_steps():
+    agent = make_agent(replace_target_iter=3)
+
+    def params(net: torch.nn.Module) -> list[torch.Tensor]:
+        return [p.detach().clone() for p in net.parameters()]
+
+    def equal(a: list[torch.Tensor], b: list[torch.Tensor]) -> bool:
+        return all(torch.equal(x, y) for x, y in zip(a, b, strict=True))
+
+    target_seen = []
+    for step in range(7):
+        before = params(agent.eval_net)
+        agent.learn(batch(seed=step))
+        target = params(agent.target_net)
+        target_seen.append(target)
+        if step % 3 == 0:  # learning steps 0, 3, 6 copy Eval_net (as it was) into Target_net first
+            assert equal(target, before)
+        else:  # in between, Target_net is frozen
+            assert equal(target, target_seen[step - 1])
+        assert not equal(target, params(agent.eval_net))  # Eval_net moved on with its gradient step
+    assert not equal(target_seen[0], target_seen[3])
+
+
+def test_learn_reduces_the_loss_on_a_fixed_batch():
+    agent = make_agent(optimizer="adam", lr=0.01, replace_target_iter=10_000)
+    b = batch(32, seed=1)
+    losses = [agent.learn(b) for _ in range(200)]
+    assert losses[-1] < 0.2 * losses[0]
+
+
+def test_learn_uses_the_target_network_for_the_td_target():
+    agent = make_agent(replace_target_iter=10_000, gamma=0.5)
+    agent.learn(batch())  # step 0 syncs; afterwards the target net is frozen
+    b = batch(4, seed=3)
+    with torch.no_grad():
+        y = td_target(
+            torch.from_numpy(b.rewards), agent.target_net(torch.from_numpy(b.next_obs)), torch.from_numpy(b.terminated), 0.5
+        )
+        q = agent.eval_net(torch.from_numpy(b.obs)).gather(1, torch.from_numpy(b.actions)[:, None]).squeeze(1)
+    expected = float(((y - q) ** 2).mean())
+    assert agent.learn(b) == pytest.approx(expected, rel=1e-5)
+
+
+def test_mu_schedule():
+    assert mu_at(0, 1e-6, 500) == 1e-6
+    assert mu_at(499, 1e-6, 500) == 1e-6
+    assert mu_at(500, 1e-6, 500) == 0.0
+    assert mu_at(10**6, 0.5, None) == 0.5
