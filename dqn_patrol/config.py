@@ -97,6 +97,8 @@ class TrainConfig:
     """Environment steps between resumable checkpoints; null = only at the end."""
     progress: bool = True
     """Show a progress bar."""
+    num_seeds: int = 1
+    """K > 1 trains seeds seed..seed+K-1 in lockstep in one process (batched tensors), one run dir each."""
 
 
 @dataclass
@@ -167,6 +169,7 @@ def validate(cfg: Config) -> None:
     _check(t.max_env_steps is None or t.max_env_steps >= 0, "train.max_env_steps", t.max_env_steps, ">= 0 or null")
     _check(t.eval_every >= 1, "train.eval_every", t.eval_every, "must be >= 1")
     _check(t.log_every >= 1, "train.log_every", t.log_every, "must be >= 1")
+    _check(t.num_seeds >= 1, "train.num_seeds", t.num_seeds, "must be >= 1")
     ce = t.checkpoint_every
     _check(ce is None or ce >= 1, "train.checkpoint_every", ce, "must be >= 1 or null")
 
