@@ -67,8 +67,8 @@ class AgentConfig:
     """Minibatch size (Table 1)."""
     epsilon_greedy: float = 0.9
     """P(greedy action) (Table 1, in the tutorial code's convention: 10% random actions)."""
-    memory_size: int = 2000
-    """Replay memory capacity N (tutorial code)."""
+    memory_size: int = 20000
+    """Replay memory capacity N; ours: 10x the tutorial's 2000, so D still holds the early segments' data."""
     replace_target_iter: int = 200
     """Learning steps between Target_net <- Eval_net copies (tutorial code)."""
     learn_every: int = 5
@@ -187,3 +187,26 @@ def compose_config(overrides: list[str] | None = None) -> Config:
         dcfg = compose("config", overrides=list(overrides or []))
     cfg: Config = OmegaConf.to_object(dcfg)  # type: ignore[assignment]
     return cfg
+
+
+def describe_config_error(err: BaseException) -> str:
+    """One line for an error Hydra or OmegaConf raised while composing the config, naming the key."""
+    cause = err.__cause__
+    first = str(err).strip().splitlines()[0] if str(err).strip() else err.__class__.__name__
+    full_key = ""
+    if cause is not None:
+        for line in str(cause).splitlines():
+            if line.strip().startswith("full_key:"):
+                full_key = line.split(":", 1)[1].strip()
+        cause_first = str(cause).strip().splitlines()[0]
+        if "not in" in cause_first and full_key:
+            return f"{full_key}: no such config key (`python -m dqn_patrol.train --cfg job` lists them)"
+        if full_key:
+            return f"{full_key}: {cause_first}"
+        return f"{first}: {cause_first}"
+    if "Could not find '" in first:
+        group = first.split("Could not find '", 1)[1].split("'", 1)[0]
+        options = [ln.strip() for ln in str(err).splitlines() if ln.startswith("\t") and "=" not in ln]
+        name, _, choice = group.partition("/")
+        return f"{name}={choice}: unknown; allowed {', '.join(options)}"
+    return first

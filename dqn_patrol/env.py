@@ -85,7 +85,9 @@ class PatrolRingEnv(gym.Env[np.ndarray, np.int64]):
 
         h, w = self.pmap.grid.shape
         self._scale = np.array([1.0 / max(h - 1, 1), 1.0 / max(w - 1, 1)], dtype=np.float32)
-        obs_dim = 2 + (3 * view_size * view_size if observation == "ptz" else 0)
+        # The same offset in units of the view radius + 1, clipped: fine near the target, a direction far off.
+        self._near_scale = np.array([max(h - 1, 1), max(w - 1, 1)], dtype=np.float32) / (view_size // 2 + 1)
+        obs_dim = 2 + (3 * view_size * view_size + 2 if observation == "ptz" else 0)
         self.observation_space = gym.spaces.Box(-1.0, 1.0, shape=(obs_dim,), dtype=np.float32)
         self.action_space = gym.spaces.Discrete(len(self.moves))
         self._restart_patrol()
@@ -218,7 +220,8 @@ class PatrolRingEnv(gym.Env[np.ndarray, np.int64]):
             target[dr, dc] = 1.0
         walls = self._pad_walls[r : r + v, c : c + v]
         blocked = self._pad_blocked[r : r + v, c : c + v]
-        return np.concatenate((walls.ravel(), blocked.ravel(), target.ravel(), rel))
+        near = np.clip(rel * self._near_scale, -1.0, 1.0)
+        return np.concatenate((walls.ravel(), blocked.ravel(), target.ravel(), rel, near))
 
     def state_dict(self) -> dict[str, Any]:
         """The curriculum and the robot: everything a checkpoint needs to resume mid-episode."""

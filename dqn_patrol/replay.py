@@ -76,6 +76,7 @@ class ReplayMemory:
             "terminated": self.terminated[:n].copy(),
             "pos": self.pos,
             "size": n,
+            "rng": self.rng.bit_generator.state,
         }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
@@ -85,3 +86,4 @@ class ReplayMemory:
         for key in ("obs", "next_obs", "actions", "rewards", "terminated"):
             getattr(self, key)[:n] = state[key]
         self.pos, self.size = int(state["pos"]), n
+        self.rng.bit_generator.state = state["rng"]

@@ -7,6 +7,7 @@ the same run directory resumes from its last checkpoint; a finished run is repor
 
 from __future__ import annotations
 
+import math
 import sys
 import time
 from dataclasses import asdict, dataclass, field
@@ -20,7 +21,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from dqn_patrol.agent import DQNAgent
 from dqn_patrol.checkpoint import CheckpointError, load_checkpoint, save_checkpoint, write_json, write_npy
-from dqn_patrol.config import Config, ConfigError, register_configs, validate
+from dqn_patrol.config import Config, ConfigError, compose_config, describe_config_error, register_configs, validate
 from dqn_patrol.env import PatrolRingEnv
 from dqn_patrol.maps import MapError
 from dqn_patrol.patrol import greedy_patrol
@@ -212,6 +213,11 @@ class Trainer:
             p.env_steps += 1
             if p.env_steps > a.learn_start and p.env_steps % a.learn_every == 0:
                 loss = agent.learn(memory.sample(a.batch_size))  # minibatch, y_j, gradient step on L
+                if not math.isfinite(loss):
+                    raise TrainingError(
+                        f"loss became {loss} at learning step {agent.learn_steps}; stopped, "
+                        f"the last checkpoint in {self.run_dir} is kept (try a smaller agent.lr)"
+                    )
                 p.losses.append(loss)
                 env.mu = self.current_mu()
                 self._log_learn(writer, loss)
@@ -344,7 +350,11 @@ def train(cfg: Config, run_dir: Path) -> dict[str, Any]:
     return Trainer(cfg, run_dir).run()
 
 
-USER_ERRORS = (ConfigError, MapError, CheckpointError)
+class TrainingError(RuntimeError):
+    """A fault during training (a loss that is no longer finite)."""
+
+
+USER_ERRORS = (ConfigError, MapError, CheckpointError, TrainingError)
 
 register_configs()
 
@@ -352,12 +362,15 @@ register_configs()
 @hydra.main(version_base=None, config_path="../conf", config_name="config")
 def main(dcfg: DictConfig) -> None:
     from hydra.core.hydra_config import HydraConfig
+    from hydra.types import RunMode
 
     try:
         cfg: Config = OmegaConf.to_object(dcfg)  # type: ignore[assignment]
         metrics = train(cfg, Path(HydraConfig.get().runtime.output_dir))
     except USER_ERRORS as err:
         print(f"error: {err}", file=sys.stderr)
+        if HydraConfig.get().mode == RunMode.MULTIRUN:
+            raise  # Hydra marks this job failed and runs the others; SystemExit would end the whole sweep
         sys.exit(2)
     done = "completed" if metrics["eval_loop_completed"] else "did NOT complete"
     print(
@@ -367,5 +380,30 @@ def main(dcfg: DictConfig) -> None:
     )
 
 
+def precheck(argv: list[str]) -> None:
+    """Compose and validate a single run's config before Hydra creates any run directory.
+
+    Hydra reports a bad override in several lines and only once it has made the run directory; this turns every
+    such error (an unknown key, a value of the wrong type, an unknown variant, a value out of range, a malformed
+    map file) into one line on stderr and exit status 2. Multiruns and Hydra's own flags go to Hydra as they are.
+    """
+    if any(arg.startswith("-") for arg in argv):
+        return
+    overrides = [arg for arg in argv if not arg.lstrip("+~").startswith(("hydra.", "hydra/"))]
+    try:
+        cfg = compose_config(overrides)
+        validate(cfg)
+        make_env(cfg)  # parses the map file and finds its loop
+    except USER_ERRORS as err:
+        message = str(err)
+    except Exception as err:  # Hydra and OmegaConf raise many types; all of them are a bad command line here
+        message = describe_config_error(err)
+    else:
+        return
+    print(f"error: {message}", file=sys.stderr)
+    sys.exit(2)
+
+
 if __name__ == "__main__":
+    precheck(sys.argv[1:])
     main()

@@ -45,13 +45,14 @@ def test_gym_make_takes_options_as_keywords():
 def test_observation_layout():
     env = PatrolRingEnv(view_size=5)
     obs, _ = env.reset(seed=0)
-    assert obs.shape == (3 * 25 + 2,) and obs.dtype == np.float32
+    assert obs.shape == (3 * 25 + 4,) and obs.dtype == np.float32
     walls, blocked, target = obs[:25].reshape(5, 5), obs[25:50].reshape(5, 5), obs[50:75].reshape(5, 5)
     r, c = env.agent_pos  # (2, 14): the boundary two rows up, the core two rows down
     assert walls[0].all() and walls[4].all() and not walls[1:4].any()
     assert not blocked.any() and not target.any()
     tr, tc = env.target
-    np.testing.assert_allclose(obs[75:], [(tr - r) / 29, (tc - c) / 29], rtol=1e-6)
+    np.testing.assert_allclose(obs[75:77], [(tr - r) / 29, (tc - c) / 29], rtol=1e-6)
+    np.testing.assert_allclose(obs[77:], np.clip([(tr - r) / 3, (tc - c) / 3], -1, 1), rtol=1e-6)
 
 
 def test_segments_advance_block_behind_and_complete_the_loop():

@@ -50,6 +50,7 @@ def test_sampling_is_seeded_and_state_round_trips():
     c.load_state_dict(a.state_dict())
     assert c.pos == a.pos and len(c) == len(a)
     np.testing.assert_array_equal(c.obs, a.obs)
+    np.testing.assert_array_equal(c.sample(16).rewards, a.sample(16).rewards)  # the sampling stream too
 
 
 def test_empty_and_bad_capacity():

@@ -1,0 +1,179 @@
+"""Issue 4: one-line errors, exact determinism, kill-safe resume."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from dqn_patrol.config import compose_config
+from dqn_patrol.train import Trainer, TrainingError
+from tests.conftest import PYTHON, ROOT
+
+TIME_KEYS = ("operation_time_s", "first_greedy_loop_time_s")
+
+
+def train_cli(*args: str) -> subprocess.CompletedProcess[str]:
+    cmd = [PYTHON, "-m", "dqn_patrol.train", *args]
+    return subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=300)
+
+
+def assert_one_line_error(proc: subprocess.CompletedProcess[str], *needles: str) -> None:
+    assert proc.returncode == 2, (proc.returncode, proc.stderr)
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: "), proc.stderr
+    assert "Traceback" not in proc.stderr
+    for needle in needles:
+        assert needle in lines[0]
+
+
+@pytest.mark.parametrize(
+    ("override", "needle"),
+    [
+        ("mu=1.5", "mu=1.5"),
+        ("mu=-0.1", "mu=-0.1"),
+        ("mu=abc", "mu"),
+        ("variant=foo", "variant=foo"),
+        ("agent.batch_size=0", "agent.batch_size"),
+        ("agent.lr=0", "agent.lr"),
+        ("agent.lr=-0.01", "agent.lr"),
+        ("agent.memory_size=-5", "agent.memory_size"),
+        ("agent.gamma=1.1", "agent.gamma"),
+        ("agent.epsilon_greedy=-0.5", "agent.epsilon_greedy"),
+        ("train.max_episodes=-1", "train.max_episodes"),
+        ("agent.nonexistent=1", "agent.nonexistent"),
+        ("env.segments=0", "env.segments"),
+        ("env.map=no/such/map.txt", "no/such/map.txt"),
+    ],
+)
+def test_bad_values_get_a_one_line_error_and_no_result(tmp_path, override, needle):
+    run = tmp_path / "run"
+    proc = train_cli(override, f"hydra.run.dir={run}")
+    assert_one_line_error(proc, needle)
+    assert not run.exists()  # refused before Hydra made the run directory: nothing half-written
+
+
+@pytest.mark.parametrize(
+    ("text", "needle"),
+    [
+        ("", "empty"),
+        ("#####\n#S..#\n####\n", "unequal length"),
+        ("#####\n#S.x#\n#####\n", "unknown character"),
+        ("#####\n#...#\n#####\n", "no 'S'"),
+        ("#####\n#S..#\n#...#\n#####\n", "no closed loop"),
+    ],
+)
+def test_malformed_map_files_are_refused(tmp_path, write_map, text, needle):
+    path = write_map(text, "bad_map.txt")
+    proc = train_cli(f"env.map={path}", f"hydra.run.dir={tmp_path / 'run'}")
+    assert_one_line_error(proc, needle, "bad_map.txt")
+    assert not (tmp_path / "run").exists()
+
+
+COMMON = ["train.max_env_steps=8000", "train.stop_on_loop=false", "train.progress=false", "train.checkpoint_every=300"]
+
+
+def comparable(run: Path) -> tuple[dict, np.ndarray]:
+    metrics = json.loads((run / "metrics.json").read_text())
+    for key in TIME_KEYS:
+        metrics.pop(key)
+    return metrics, np.load(run / "losses.npy")
+
+
+def tb_steps(run: Path) -> list[int]:
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    acc = EventAccumulator(str(run / "tb"))
+    acc.Reload()
+    return [e.step for e in acc.Scalars("train/loss")]
+
+
+def test_sigkill_at_any_moment_then_resume_gives_the_same_run(tmp_path):
+    ref = tmp_path / "ref"
+    assert train_cli(*COMMON, f"hydra.run.dir={ref}").returncode == 0
+    run = tmp_path / "killed"
+    args = [PYTHON, "-m", "dqn_patrol.train", *COMMON, f"hydra.run.dir={run}"]
+    killed_mid_run = 0
+    for delay in (0.0, 0.13, 0.37):  # three kills, each at a different moment after a checkpoint
+        proc = subprocess.Popen(args, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        deadline = time.time() + 120
+        ckpt = run / "checkpoint.pt"
+        start_mtime = ckpt.stat().st_mtime_ns if ckpt.exists() else 0
+        while time.time() < deadline and proc.poll() is None:
+            if ckpt.exists() and ckpt.stat().st_mtime_ns != start_mtime:
+                break
+            time.sleep(0.01)
+        time.sleep(delay)
+        if proc.poll() is None:
+            os.kill(proc.pid, signal.SIGKILL)
+        proc.wait()
+        killed_mid_run += proc.returncode == -signal.SIGKILL and not (run / "metrics.json").exists()
+    assert killed_mid_run >= 2  # the kills really landed mid-run
+    final = train_cli(*COMMON, f"hydra.run.dir={run}")
+    assert final.returncode == 0, final.stderr
+    m_ref, l_ref = comparable(ref)
+    m_run, l_run = comparable(run)
+    assert m_run == m_ref
+    np.testing.assert_array_equal(l_run, l_ref)
+    steps = tb_steps(run)
+    assert steps == tb_steps(ref) and len(steps) == len(set(steps))
+
+
+def test_finished_run_is_not_retrained(tmp_path):
+    run = tmp_path / "run"
+    args = ["train.max_env_steps=500", "train.stop_on_loop=false", "train.progress=false", f"hydra.run.dir={run}"]
+    assert train_cli(*args).returncode == 0
+    before = (run / "metrics.json").read_text()
+    again = train_cli(*args)
+    assert again.returncode == 0 and "already finished" in again.stderr
+    assert (run / "metrics.json").read_text() == before
+
+
+def test_corrupt_checkpoint_gets_a_clear_error(tmp_path):
+    run = tmp_path / "run"
+    args = ["train.max_env_steps=500", "train.stop_on_loop=false", "train.progress=false", f"hydra.run.dir={run}"]
+    assert train_cli(*args).returncode == 0
+    ckpt = run / "checkpoint.pt"
+    ckpt.write_bytes(ckpt.read_bytes()[:1000])  # truncated
+    (run / "metrics.json").unlink()
+    proc = train_cli(*args)
+    assert_one_line_error(proc, str(ckpt), "corrupt or truncated")
+    assert not (run / "metrics.json").exists()
+
+
+def test_resume_with_another_config_is_refused(tmp_path):
+    run = tmp_path / "run"
+    base = ["train.stop_on_loop=false", "train.progress=false", "train.checkpoint_every=100", f"hydra.run.dir={run}"]
+    assert train_cli("train.max_env_steps=300", *base).returncode == 0
+    (run / "metrics.json").unlink()
+    proc = train_cli("train.max_env_steps=300", "agent.lr=0.02", *base)
+    assert_one_line_error(proc, "agent.lr")
+
+
+def test_non_finite_loss_stops_with_the_learning_step(tmp_path, monkeypatch):
+    cfg = compose_config(["train.max_env_steps=2000", "train.stop_on_loop=false", "train.progress=false"])
+    cfg.train.checkpoint_every = 100
+    trainer = Trainer(cfg, tmp_path)
+    real_learn = trainer.agent.learn
+
+    def learn(batch):
+        loss = real_learn(batch)
+        return float("nan") if trainer.agent.learn_steps == 30 else loss
+
+    monkeypatch.setattr(trainer.agent, "learn", learn)
+    with pytest.raises(TrainingError, match="learning step 30"):
+        trainer.run()
+    assert (tmp_path / "checkpoint.pt").exists() and not (tmp_path / "metrics.json").exists()
+
+
+def test_nan_from_a_diverging_run_exits_cleanly(tmp_path):
+    run = tmp_path / "run"
+    proc = train_cli("agent.lr=1e30", "agent.optimizer=sgd", "train.progress=false", f"hydra.run.dir={run}")
+    assert_one_line_error(proc, "learning step")
+    assert not (run / "metrics.json").exists()
