@@ -14,7 +14,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from dqn_patrol.networks import QNetwork
+from dqn_patrol.networks import QNetwork, numpy_forward
 from dqn_patrol.replay import Batch
 
 OPTIMIZERS = ("sgd", "rmsprop", "adam")
@@ -63,16 +63,20 @@ class DQNAgent:
         if optimizer == "sgd":  # eq. (6): plain stochastic gradient descent
             self.optimizer = torch.optim.SGD(params, lr=lr)
         elif optimizer == "rmsprop":  # the tutorial code's choice (TF defaults: decay 0.9)
-            self.optimizer = torch.optim.RMSprop(params, lr=lr, alpha=0.9)
+            self.optimizer = torch.optim.RMSprop(params, lr=lr, alpha=0.9, foreach=True)
         else:
             self.optimizer = torch.optim.Adam(params, lr=lr)
         self.learn_steps = 0
+        # On the CPU, act through numpy views of Eval_net's weights (same maths, a fraction of the overhead).
+        self._np_layers = self.eval_net.numpy_layers() if self.device.type == "cpu" else None
 
     # ---------------------------------------------------------------------------------------- acting
 
     @torch.no_grad()
     def greedy(self, obs: np.ndarray) -> int:
         """a = argmax_a Q(s, a; theta) (Algorithm 1, "select optimal action")."""
+        if self._np_layers is not None:
+            return int(np.argmax(numpy_forward(self._np_layers, obs)))
         q = self.eval_net(torch.from_numpy(obs).to(self.device).unsqueeze(0))
         return int(q.argmax(dim=1).item())
 

@@ -49,7 +49,7 @@ OBSERVATIONS = ("ptz", "coords")
 
 
 class PatrolRingEnv(gym.Env[np.ndarray, np.int64]):
-    metadata = {"render_modes": ["rgb_array"], "render_fps": 8}
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 8}  # noqa: RUF012 - Gymnasium's convention
 
     def __init__(
         self,
@@ -88,8 +88,9 @@ class PatrolRingEnv(gym.Env[np.ndarray, np.int64]):
         # The same offset in units of the view radius + 1, clipped: fine near the target, a direction far off.
         self._near_scale = np.array([max(h - 1, 1), max(w - 1, 1)], dtype=np.float32) / (view_size // 2 + 1)
         obs_dim = 2 + (3 * view_size * view_size + 2 if observation == "ptz" else 0)
+        self.obs_dim, self.n_actions = obs_dim, len(self.moves)
         self.observation_space = gym.spaces.Box(-1.0, 1.0, shape=(obs_dim,), dtype=np.float32)
-        self.action_space = gym.spaces.Discrete(len(self.moves))
+        self.action_space = gym.spaces.Discrete(self.n_actions)
         self._restart_patrol()
 
     # ------------------------------------------------------------------------------------------ state
@@ -253,7 +254,7 @@ class PatrolRingEnv(gym.Env[np.ndarray, np.int64]):
         self.mu = float(state["mu"])
         self._refresh_grid()
 
-    def render(self) -> np.ndarray | None:  # type: ignore[override]
+    def render(self) -> np.ndarray | None:
         """An RGB image: white free, black obstacles, blue blocked, yellow target, red robot."""
         if self.render_mode != "rgb_array":
             return None

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 from collections import deque
 from dataclasses import dataclass, field
+from itertools import pairwise
 from pathlib import Path
 
 import numpy as np
@@ -22,7 +23,7 @@ Cell = tuple[int, int]
 
 # Moves as (d_row, d_col). The first four are the default action set; the last four are the diagonals.
 MOVES_4: tuple[Cell, ...] = ((-1, 0), (1, 0), (0, -1), (0, 1))
-MOVES_8: tuple[Cell, ...] = MOVES_4 + ((-1, -1), (-1, 1), (1, -1), (1, 1))
+MOVES_8: tuple[Cell, ...] = (*MOVES_4, (-1, -1), (-1, 1), (1, -1), (1, 1))
 
 BUILTIN_MAPS = ("ring30", "corridor30")
 _ASCII_CHARS = set("#.S123456789")
@@ -264,7 +265,7 @@ def shortest_loop(grid: np.ndarray, start: Cell, hole: Cell, moves: tuple[Cell, 
 
 def winding(path: list[Cell] | tuple[Cell, ...], hole: Cell) -> int:
     """Winding number of a walk round ``hole`` (a sum of :func:`crossing`)."""
-    return sum(crossing(a, b, hole) for a, b in zip(path, path[1:], strict=False))
+    return sum(crossing(a, b, hole) for a, b in pairwise(path))
 
 
 def build_route(pmap: PatrolMap, segments: int, moves: tuple[Cell, ...]) -> Route:
@@ -283,16 +284,16 @@ def build_route(pmap: PatrolMap, segments: int, moves: tuple[Cell, ...]) -> Rout
         targets = tuple(round(k * n / segments) for k in range(1, segments + 1))
         return Route(tuple(cells), targets, hole)
     stops = [pmap.start, *pmap.waypoints, pmap.start]
-    cells, targets = [pmap.start], []
-    for a, b in zip(stops, stops[1:], strict=False):
+    cells, ends = [pmap.start], []
+    for a, b in pairwise(stops):
         leg = _bfs(pmap.grid, a, hole, moves, parity_target=None, dst=b)
         if leg is None:
             raise MapError(f"map {pmap.name}: waypoint {b} cannot be reached from {a}")
         cells.extend(leg[1:])
-        targets.append(len(cells) - 1)
+        ends.append(len(cells) - 1)
     if abs(winding(cells, hole)) != 1:
         raise MapError(f"map {pmap.name}: the waypoints 1..{len(pmap.waypoints)} do not lead once round the loop")
-    return Route(tuple(cells), tuple(targets), hole)
+    return Route(tuple(cells), tuple(ends), hole)
 
 
 def _readonly(grid: np.ndarray) -> np.ndarray:

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
+import numpy as np
 import torch
 from torch import nn
 
@@ -28,3 +29,22 @@ class QNetwork(nn.Module):
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
         return self.net(obs)
+
+    def numpy_layers(self) -> list[tuple[np.ndarray, np.ndarray]]:
+        """(W, b) of each layer as numpy arrays that share this network's memory (CPU only).
+
+        The optimizer and ``load_state_dict`` update the parameters in place, so the views stay current. Acting
+        on one observation through them skips PyTorch's per-call overhead, which is most of the cost of a
+        forward pass this small (see ``make bench``).
+        """
+        linears = [m for m in self.net if isinstance(m, nn.Linear)]
+        return [(m.weight.detach().numpy(), m.bias.detach().numpy()) for m in linears]
+
+
+def numpy_forward(layers: list[tuple[np.ndarray, np.ndarray]], obs: np.ndarray) -> np.ndarray:
+    """The same MLP as :class:`QNetwork` on one observation: ReLU between the layers, none after the last."""
+    h = obs
+    for w, b in layers[:-1]:
+        h = np.maximum(w @ h + b, 0.0)
+    w, b = layers[-1]
+    return w @ h + b

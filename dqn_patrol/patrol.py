@@ -32,7 +32,7 @@ def greedy_patrol(env: PatrolRingEnv, policy: Callable[[np.ndarray], int]) -> Pa
     path, seen = [env.agent_pos], {(env.agent_pos, 0)}
     steps = 0
     while True:
-        obs, _, terminated, truncated, info = env.step(policy(obs))
+        obs, _, _, truncated, info = env.step(policy(obs))
         steps += 1
         path.append(env.agent_pos)
         if info["collision"]:

@@ -107,13 +107,13 @@ class Trainer:
         torch.manual_seed(cfg.seed)  # Eval_net's random initial weights (Algorithm 1, line 2)
         self.env = make_env(cfg)
         self.eval_env = make_env(cfg)  # greedy patrols run here, never disturbing the training curriculum
-        obs_dim = int(self.env.observation_space.shape[0])
+        obs_dim = self.env.obs_dim
         replay_rng, explore_rng = seeded_generators(cfg.seed)
         a = cfg.agent
         self.memory = ReplayMemory(a.memory_size, obs_dim, replay_rng)  # D with capacity N
         self.agent = DQNAgent(
             obs_dim=obs_dim,
-            n_actions=int(self.env.action_space.n),
+            n_actions=self.env.n_actions,
             hidden=a.hidden,
             lr=a.lr,
             gamma=a.gamma,
@@ -235,10 +235,9 @@ class Trainer:
                         loss_txt = f"{p.losses[-1]:.4f}" if p.losses else "-"
                         bar.set_postfix(segment=env.segment, loss=loss_txt, refresh=False)
                 check = info["loop_completed"] or p.episode % t.eval_every == 0
-                if check and agent.learn_steps > 0 and self._greedy_check(started):
-                    if t.stop_on_loop:
-                        p.stop_reason = "greedy_loop_completed"
-                        break
+                if check and agent.learn_steps > 0 and self._greedy_check(started) and t.stop_on_loop:
+                    p.stop_reason = "greedy_loop_completed"
+                    break
             if t.checkpoint_every and p.env_steps % t.checkpoint_every == 0:
                 p.elapsed_s = time.perf_counter() - started
                 self.save()

@@ -103,9 +103,8 @@ def test_learn_uses_the_target_network_for_the_td_target():
     agent.learn(batch())  # step 0 syncs; afterwards the target net is frozen
     b = batch(4, seed=3)
     with torch.no_grad():
-        y = td_target(
-            torch.from_numpy(b.rewards), agent.target_net(torch.from_numpy(b.next_obs)), torch.from_numpy(b.terminated), 0.5
-        )
+        next_q = agent.target_net(torch.from_numpy(b.next_obs))
+        y = td_target(torch.from_numpy(b.rewards), next_q, torch.from_numpy(b.terminated), 0.5)
         q = agent.eval_net(torch.from_numpy(b.obs)).gather(1, torch.from_numpy(b.actions)[:, None]).squeeze(1)
     expected = float(((y - q) ** 2).mean())
     assert agent.learn(b) == pytest.approx(expected, rel=1e-5)
@@ -116,3 +115,16 @@ def test_mu_schedule():
     assert mu_at(499, 1e-6, 500) == 1e-6
     assert mu_at(500, 1e-6, 500) == 0.0
     assert mu_at(10**6, 0.5, None) == 0.5
+
+
+def test_numpy_acting_matches_the_torch_forward_and_follows_updates():
+    agent = make_agent(optimizer="adam")
+    obs = np.random.default_rng(0).normal(size=(200, 4)).astype(np.float32)
+    for step in range(3):
+        with torch.no_grad():
+            expected = agent.eval_net(torch.from_numpy(obs)).argmax(dim=1).numpy()
+        assert [agent.greedy(o) for o in obs] == expected.tolist()
+        agent.learn(batch(32, seed=step))  # in-place updates must reach the numpy views
+    other = make_agent()
+    other.eval_net.load_state_dict(agent.eval_net.state_dict())
+    assert [other.greedy(o) for o in obs] == [agent.greedy(o) for o in obs]

@@ -1,5 +1,7 @@
 from __future__ import annotations
 
+from itertools import pairwise
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -17,7 +19,7 @@ def drive_route(env: PatrolRingEnv, upto_segment: int | None = None):
     """Drive the robot along the env's own route; returns the infos of every step."""
     infos = []
     cells = env.route.cells
-    for a, b in zip(cells, cells[1:], strict=False):
+    for a, b in pairwise(cells):
         action = MOVES_4.index((b[0] - a[0], b[1] - a[1]))
         _, _, terminated, _, info = env.step(action)
         infos.append(info)
@@ -76,7 +78,7 @@ def test_reached_target_is_the_next_start_and_blocked_cell_is_an_obstacle():
     drive_route(env, upto_segment=1)
     first = env.route.cells[env.route.targets[0]]
     behind = env.route.cells[env.route.targets[0] - 1]
-    obs, info = env.reset()
+    _, info = env.reset()
     assert info["segment"] == 1 and env.agent_pos == first
     move = (behind[0] - first[0], behind[1] - first[1])
     _, reward, terminated, _, info = env.step(MOVES_4.index(move))

@@ -1,5 +1,7 @@
 from __future__ import annotations
 
+from itertools import pairwise
+
 import numpy as np
 import pytest
 
@@ -23,7 +25,7 @@ from tests.conftest import SMALL_RING
 def _assert_valid_route(pmap, route, moves=MOVES_4):
     cells = route.cells
     assert cells[0] == cells[-1] == pmap.start
-    for a, b in zip(cells, cells[1:], strict=False):
+    for a, b in pairwise(cells):
         assert (b[0] - a[0], b[1] - a[1]) in moves
         assert pmap.grid[b] == 0
     assert abs(winding(cells, route.hole)) == 1
@@ -119,7 +121,7 @@ def test_crossing_and_winding_signs():
     assert crossing((2, 4), (2, 5), hole) == 0
     square = [(2, 2), (2, 8), (8, 8), (8, 2), (2, 2)]
     walk = []
-    for a, b in zip(square, square[1:], strict=False):
+    for a, b in pairwise(square):
         n = max(abs(b[0] - a[0]), abs(b[1] - a[1]))
         walk += [(a[0] + (b[0] - a[0]) * k // n, a[1] + (b[1] - a[1]) * k // n) for k in range(n)]
     walk.append((2, 2))

@@ -37,7 +37,7 @@ def test_cli_smoke_run_writes_metrics_curves_and_checkpoint(tmp_path):
     proc = cli("dqn_patrol.train", "mu=0.5", *TINY, f"hydra.run.dir={run}")
     assert proc.returncode == 0, proc.stderr
     metrics = json.loads((run / "metrics.json").read_text())
-    assert METRIC_KEYS <= set(metrics)
+    assert set(metrics) >= METRIC_KEYS
     assert metrics["mu"] == 0.5 and metrics["variant"] == "changeable" and metrics["env_steps"] == 700
     # learning starts after 200 steps, then every 5th step: steps 205, 210, ..., 700
     assert metrics["total_training_steps"] == (700 - 200) // 5
@@ -94,7 +94,7 @@ def test_same_seed_same_run_different_seed_different_run(tmp_path):
         m.pop("first_greedy_loop_time_s")
         return m, np.load(tmp_path / name / "losses.npy")
 
-    (m1, l1), (m2, l2), (m3, l3) = run("a", 7), run("b", 7), run("c", 8)
+    (m1, l1), (m2, l2), (_, l3) = run("a", 7), run("b", 7), run("c", 8)
     assert m1 == m2
     np.testing.assert_array_equal(l1, l2)
     assert not np.array_equal(l1, l3)
