@@ -165,20 +165,28 @@ class Trainer:
     # ----------------------------------------------------------------------------------------- loop
 
     def run(self) -> dict[str, Any]:
-        ckpt = self.run_dir / CHECKPOINT
+        ckpt, tb_dir = self.run_dir / CHECKPOINT, self.run_dir / "tb"
+        purge: int | None = None
         if ckpt.exists():
             state = load_checkpoint(ckpt)
             self.load_state_dict(state, ckpt)
             if state["finished"]:
                 return self._finish_again(state)
             print(f"resuming {self.run_dir} at env step {self.progress.env_steps}", file=sys.stderr)
+            # Hide the events a killed run wrote after its last checkpoint, so that no step is duplicated.
+            purge = self.agent.learn_steps + 1
         elif (self.run_dir / METRICS).exists():
             raise CheckpointError(f"{self.run_dir} holds {METRICS} but no {CHECKPOINT}: refusing to train over it")
+        elif tb_dir.exists() and any(tb_dir.iterdir()):
+            print(
+                f"{self.run_dir}: an earlier run left no checkpoint; starting again from scratch "
+                "(its TensorBoard curves are hidden; train.checkpoint_every=N makes a run resumable)",
+                file=sys.stderr,
+            )
+            purge = 0
         from torch.utils.tensorboard import SummaryWriter  # deferred: it costs a second to import
 
-        # purge_step hides events a killed run wrote after its last checkpoint, so no step is duplicated.
-        purge = self.agent.learn_steps + 1 if self.progress.env_steps else None
-        writer = SummaryWriter(str(self.run_dir / "tb"), purge_step=purge)
+        writer = SummaryWriter(str(tb_dir), purge_step=purge)
         bar = self._progress_bar()
         if self.cfg.train.checkpoint_every and not ckpt.exists():
             self.save()  # a run killed before its first checkpoint can then resume too

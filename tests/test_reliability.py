@@ -177,3 +177,19 @@ def test_nan_from_a_diverging_run_exits_cleanly(tmp_path):
     proc = train_cli("agent.lr=1e30", "agent.optimizer=sgd", "train.progress=false", f"hydra.run.dir={run}")
     assert_one_line_error(proc, "learning step")
     assert not (run / "metrics.json").exists()
+
+
+def test_run_killed_before_any_checkpoint_restarts_and_says_so(tmp_path):
+    run = tmp_path / "run"
+    args = ["train.max_env_steps=800", "train.stop_on_loop=false", "train.progress=false", f"hydra.run.dir={run}"]
+    assert train_cli(*args).returncode == 0
+    first = comparable(run)
+    (run / "metrics.json").unlink()  # what a SIGKILL before the end leaves without train.checkpoint_every
+    (run / "checkpoint.pt").unlink()
+    again = train_cli(*args)
+    assert again.returncode == 0 and "starting again from scratch" in again.stderr
+    second = comparable(run)
+    assert second[0] == first[0]
+    np.testing.assert_array_equal(second[1], first[1])
+    steps = tb_steps(run)
+    assert len(steps) == len(set(steps))  # the first attempt's curves are purged, not duplicated
