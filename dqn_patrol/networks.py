@@ -43,8 +43,10 @@ class QNetwork(nn.Module):
 
 def numpy_forward(layers: list[tuple[np.ndarray, np.ndarray]], obs: np.ndarray) -> np.ndarray:
     """The same MLP as :class:`QNetwork` on one observation: ReLU between the layers, none after the last."""
-    h = obs
-    for w, b in layers[:-1]:
-        h = np.maximum(w @ h + b, 0.0)
-    w, b = layers[-1]
-    return w @ h + b
+    # A diverging network overflows here before its loss turns NaN; training reports that with the step.
+    with np.errstate(over="ignore", invalid="ignore"):
+        h = obs
+        for w, b in layers[:-1]:
+            h = np.maximum(w @ h + b, 0.0)
+        w, b = layers[-1]
+        return w @ h + b
