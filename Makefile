@@ -3,7 +3,10 @@ PY      := .venv/bin/python
 STAMP   := .venv/.installed
 ARGS    ?=
 
-.PHONY: install train test lint tensorboard clean
+SEEDS    ?= 10
+LAUNCHER ?= joblib
+
+.PHONY: install train test lint tensorboard table2 bench clean
 
 install: $(STAMP)
 
@@ -26,6 +29,10 @@ lint: install
 	$(PY) -m ruff check dqn_patrol tests experiments
 	$(PY) -m ruff format --check dqn_patrol tests experiments
 	$(PY) -m mypy
+
+# Table 2 of the paper: 4 variants x SEEDS seeds + the env.segments=1 ablation, aggregated into experiments/table2/.
+table2: install
+	SEEDS=$(SEEDS) LAUNCHER=$(LAUNCHER) PYTHON=$(PY) bash experiments/table2.sh
 
 tensorboard: install
 	.venv/bin/tensorboard --logdir $(or $(LOGDIR),outputs)

@@ -50,7 +50,10 @@ def load_policy(path: Path, device: str = "cpu") -> tuple[Config, PatrolRingEnv,
         rng=np.random.default_rng(0),
         device=device,
     )
-    agent.eval_net.load_state_dict(state["agent"]["eval_net"])
+    try:
+        agent.eval_net.load_state_dict(state["agent"]["eval_net"])
+    except (KeyError, RuntimeError) as err:  # e.g. a network of another shape, from an older version
+        raise CheckpointError(f"checkpoint {ckpt}: its network does not fit this config ({err})") from None
     return cfg, env, agent
 
 

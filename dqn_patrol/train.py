@@ -22,6 +22,7 @@ from omegaconf import DictConfig, OmegaConf
 from dqn_patrol.agent import DQNAgent
 from dqn_patrol.checkpoint import CheckpointError, load_checkpoint, save_checkpoint, write_json, write_npy
 from dqn_patrol.config import Config, ConfigError, compose_config, describe_config_error, register_configs, validate
+from dqn_patrol.convergence import convergence_step, loss_at_convergence
 from dqn_patrol.env import PatrolRingEnv
 from dqn_patrol.maps import MapError
 from dqn_patrol.patrol import greedy_patrol
@@ -303,6 +304,8 @@ class Trainer:
         p, cfg = self.progress, self.cfg
         final = greedy_patrol(self.eval_env, self.agent.greedy)
         window = p.losses[-FINAL_LOSS_WINDOW:]
+        losses = np.asarray(p.losses)
+        converged = convergence_step(losses)  # Table 2's "convergence steps", read off the loss curve
         return {
             "seed": cfg.seed,
             "variant": cfg.variant.name,
@@ -314,6 +317,8 @@ class Trainer:
             "operation_time_s": round(p.elapsed_s, 3),
             "total_training_steps": self.agent.learn_steps,
             "final_loss": float(np.mean(window)) if window else None,
+            "convergence_step": converged,
+            "loss_at_convergence": loss_at_convergence(losses, converged),
             "loop_completed": p.train_loops > 0,
             "train_loops": p.train_loops,
             "eval_loop_completed": final.completed,

@@ -25,6 +25,8 @@ METRIC_KEYS = {
     "seed",
     "variant",
     "mu",
+    "convergence_step",
+    "loss_at_convergence",
 }
 
 

@@ -1,0 +1,1 @@
+"""Experiments and benchmarks around dqn_patrol (not part of the installed package)."""

@@ -1,0 +1,55 @@
+#!/usr/bin/env bash
+# Table 2 of Zheng et al. (2022), section 4.3: train every variant over SEEDS seeds, plus the plain-DQN ablation
+# (env.segments=1), then aggregate into experiments/table2/ (table2.md, runs.csv, figures).
+#
+#   SEEDS=10 LAUNCHER=joblib SWEEP=multirun/table2 bash experiments/table2.sh
+#
+# Environment (defaults in brackets):
+#   SEEDS [10]                     seeds 0..SEEDS-1 of each variant
+#   LAUNCHER [joblib]              a hydra/launcher: joblib (every core), submitit_local (every job at once:
+#                                  small sweeps only), slurm_example (edit conf/hydra/launcher/slurm_example.yaml)
+#   SWEEP [multirun/table2]        sweep dir; finished runs found there again are reported, not retrained
+#                                  (delete it to train from scratch)
+#   OUT [experiments/table2]       aggregation output dir
+#   MAX_ENV_STEPS [60000]          env-step budget of a Table 2 run (mu = 0.5 rarely stops on its own)
+#   ABLATION_MAX_ENV_STEPS [30000] env-step budget of an env.segments=1 run
+#   PYTHON [.venv/bin/python]
+#
+# The aggregation always runs, even when the sweep failed (a failing job stops Hydra before on_multirun_end, so
+# aggregation is a command of its own); failed jobs are listed in table2.md. Exit status: the first failure
+# (sweep, ablation or aggregation), 0 when everything ran.
+set -euo pipefail
+cd "$(dirname "${BASH_SOURCE[0]}")/.."
+
+SEEDS="${SEEDS:-10}"
+LAUNCHER="${LAUNCHER:-joblib}"
+SWEEP="${SWEEP:-multirun/table2}"
+OUT="${OUT:-experiments/table2}"
+MAX_ENV_STEPS="${MAX_ENV_STEPS:-60000}"
+ABLATION_MAX_ENV_STEPS="${ABLATION_MAX_ENV_STEPS:-30000}"
+PYTHON="${PYTHON:-.venv/bin/python}"
+
+if ! [[ "$SEEDS" =~ ^[1-9][0-9]*$ ]]; then
+    echo "error: SEEDS=$SEEDS: must be a positive integer" >&2
+    exit 2
+fi
+seeds="$(seq -s, 0 $((SEEDS - 1)))"
+common=("seed=$seeds" "hydra/launcher=$LAUNCHER" train.progress=false)
+
+status=0
+keep_going() {  # run a command; remember the first failure instead of stopping the script
+    local rc=0
+    "$@" || rc=$?
+    if [[ $rc -ne 0 && $status -eq 0 ]]; then status=$rc; fi
+}
+start=$SECONDS
+echo "== Table 2 sweep: 4 variants x $SEEDS seeds, budget $MAX_ENV_STEPS env steps, launcher $LAUNCHER" >&2
+keep_going "$PYTHON" -m dqn_patrol.train -m variant=dqn,mu05,mu1e6,changeable "${common[@]}" \
+    "train.max_env_steps=$MAX_ENV_STEPS" "hydra.sweep.dir=$SWEEP/variants"
+echo "== ablation: plain DQN (env.segments=1) x $SEEDS seeds, budget $ABLATION_MAX_ENV_STEPS env steps" >&2
+keep_going "$PYTHON" -m dqn_patrol.train -m variant=dqn env.segments=1 "${common[@]}" \
+    "train.max_env_steps=$ABLATION_MAX_ENV_STEPS" "hydra.sweep.dir=$SWEEP/segments1"
+echo "== training took $((SECONDS - start)) s (sweep status $status); aggregating into $OUT" >&2
+keep_going "$PYTHON" -m dqn_patrol.table2 "$SWEEP" --out "$OUT"
+echo "== done in $((SECONDS - start)) s" >&2
+exit "$status"

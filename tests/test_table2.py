@@ -1,0 +1,221 @@
+"""``python -m dqn_patrol.table2``: aggregation of a hand-built sweep, then real multiruns on both launchers."""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from dqn_patrol.table2 import (
+    aggregate,
+    bootstrap_mean,
+    bootstrap_ratio,
+    group_label,
+    load_sweep,
+    verdict,
+)
+from tests.conftest import PYTHON, ROOT
+
+TINY = ["train.max_env_steps=300", "train.stop_on_loop=false", "train.progress=false"]
+
+
+def cli(*args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([PYTHON, "-m", *args], cwd=ROOT, capture_output=True, text=True, timeout=300)
+
+
+def step_curve(drop_at: int, n: int = 1500) -> np.ndarray:
+    """Loss 1 before learning step ``drop_at``, 0 from it on: converges at drop_at + 80 (test_convergence)."""
+    return np.where(np.arange(1, n + 1) < drop_at, 1.0, 0.0).astype(np.float32)
+
+
+def write_job(
+    root: Path,
+    rel: str,
+    overrides: list[str],
+    metrics: dict | None = None,
+    losses: np.ndarray | None = None,
+    max_env_steps: int | None = None,
+) -> Path:
+    job = root / rel
+    (job / ".hydra").mkdir(parents=True)
+    (job / ".hydra" / "overrides.yaml").write_text(yaml.safe_dump(overrides))
+    variant = next(o.split("=")[1] for o in overrides if o.startswith("variant="))
+    seed = int(next(o.split("=")[1] for o in overrides if o.startswith("seed=")))
+    config = {"variant": {"name": variant}, "seed": seed, "train": {"max_env_steps": max_env_steps}}
+    (job / ".hydra" / "config.yaml").write_text(yaml.safe_dump(config))
+    if metrics is not None:
+        (job / "metrics.json").write_text(json.dumps({"variant": variant, "seed": seed, **metrics}))
+    if losses is not None:
+        np.save(job / "losses.npy", losses)
+    return job
+
+
+def run_metrics(time_s: float, steps: int, completed: bool, final_loss: float = 0.01) -> dict:
+    return {
+        "operation_time_s": time_s,
+        "total_training_steps": steps,
+        "final_loss": final_loss,
+        "eval_loop_completed": completed,
+        "first_greedy_loop_learn_step": steps if completed else None,
+        "stop_reason": "greedy_loop_completed" if completed else "max_env_steps",
+    }
+
+
+@pytest.fixture
+def fake_sweep(tmp_path: Path) -> Path:
+    sweep = tmp_path / "sweep"
+    # dqn: three seeds converging at 500 + 80, 700 + 80, 900 + 80; 10, 20, 30 s.
+    for seed, (t, drop) in enumerate([(10.0, 500), (20.0, 700), (30.0, 900)]):
+        write_job(
+            sweep,
+            f"variants/dqn/seed{seed}/{seed}",
+            ["variant=dqn", f"seed={seed}", "train.max_env_steps=5000"],
+            run_metrics(t, 1200, completed=seed != 2, final_loss=0.01),
+            step_curve(drop),
+            max_env_steps=5000,
+        )
+    # mu05: two seeds; one has the convergence step in metrics.json already (used as is, not recomputed).
+    write_job(
+        sweep,
+        "variants/mu05/seed0/3",
+        ["variant=mu05", "seed=0"],
+        run_metrics(40.0, 1200, completed=False, final_loss=0.04),
+        step_curve(300),
+    )
+    write_job(
+        sweep,
+        "variants/mu05/seed1/4",
+        ["variant=mu05", "seed=1"],
+        {**run_metrics(50.0, 1200, completed=False, final_loss=0.06), "convergence_step": 400},
+        step_curve(300),
+    )
+    # changeable: one run with a curve too short to converge.
+    write_job(
+        sweep,
+        "variants/changeable/seed0/5",
+        ["variant=changeable", "seed=0"],
+        run_metrics(5.0, 100, completed=True),
+        np.ones(100, dtype=np.float32),
+    )
+    # a failed job (Hydra wrote .hydra/, the run died before metrics.json) and an ablation run.
+    write_job(sweep, "variants/mu1e6/seed0/6", ["variant=mu1e6", "seed=0", "agent.lr=0.5"])
+    write_job(
+        sweep,
+        "segments1/dqn/seed0/0",
+        ["variant=dqn", "seed=0", "env.segments=1", "train.max_env_steps=300"],
+        run_metrics(1.0, 1200, completed=False),
+        step_curve(200),
+        max_env_steps=300,
+    )
+    return sweep
+
+
+def test_group_labels_split_ablations_but_not_budgets_or_launchers():
+    assert group_label("dqn", ["variant=dqn", "seed=3", "train.max_env_steps=9", "hydra/launcher=joblib"]) == "dqn"
+    assert group_label("dqn", ["variant=dqn", "env.segments=1", "+agent.lr=0.1"]) == "dqn, agent.lr=0.1, env.segments=1"
+
+
+def test_bootstrap_intervals_and_verdicts():
+    mean, ci = bootstrap_mean([1.0, 2.0, 3.0, 4.0], resamples=2000, seed=0)
+    assert mean == 2.5 and ci is not None and 1.0 <= ci[0] < 2.5 < ci[1] <= 4.0
+    assert bootstrap_mean([1.0, 2.0], seed=3) == bootstrap_mean([1.0, 2.0], seed=3)  # seeded
+    assert bootstrap_mean([7.0]) == (7.0, None)
+    r, ci = bootstrap_ratio([1.0, 1.2, 0.8], [2.0, 2.2, 1.8], resamples=2000)
+    assert r == pytest.approx(0.5) and ci is not None and ci[0] < 0.5 < ci[1] < 1
+    assert verdict((0.4, 0.8), 0.6, "<") == "supported"
+    assert verdict((0.8, 1.2), 0.6, "<") == "not supported"
+    assert verdict((0.5, 1.2), 0.6, "<") == "inconclusive"
+    assert verdict((1.1, 1.5), 0.6, "<") == "not supported (opposite direction)"
+    assert verdict((1.1, 1.5), None, ">") == "supported"
+    assert verdict(None, 0.6, "<").startswith("inconclusive")
+
+
+def test_aggregation_of_a_fake_sweep(fake_sweep: Path, tmp_path: Path):
+    jobs = load_sweep(fake_sweep)
+    by_path = {str(j.path.relative_to(fake_sweep)): j for j in jobs}
+    assert len(jobs) == 8 and sum(not j.finished for j in jobs) == 1
+    assert by_path["variants/dqn/seed1/1"].value("convergence_step") == 780  # recomputed from losses.npy
+    assert by_path["variants/mu05/seed1/4"].value("convergence_step") == 400  # taken from metrics.json
+    assert by_path["variants/changeable/seed0/5"].value("convergence_step") is None  # 100 steps: too short
+    assert by_path["segments1/dqn/seed0/0"].group == "dqn, env.segments=1"
+
+    out = tmp_path / "out"
+    aggregate(fake_sweep, out, resamples=2000)
+    for name in ("runs.csv", "table2.md", "loss_curves.png", "metrics.png"):
+        assert (out / name).stat().st_size > 500, name
+    assert not (out / "route.png").exists()  # no checkpoint in a fake sweep: not drawn, and said so
+    assert not list(out.glob(".*tmp*"))
+
+    rows = list(csv.DictReader((out / "runs.csv").open()))
+    assert len(rows) == 8
+    failed = [r for r in rows if r["status"] == "failed"]
+    assert len(failed) == 1 and failed[0]["overrides"] == "variant=mu1e6 seed=0 agent.lr=0.5"
+    assert failed[0]["group"] == "mu1e6, agent.lr=0.5"
+
+    md = (out / "table2.md").read_text()
+    assert "7 runs finished, 1 failed" in md
+    assert (
+        "| `variants/mu1e6/seed0/6` | mu1e6, agent.lr=0.5 | `variant=mu1e6 seed=0 agent.lr=0.5` | no metrics.json |"
+        in md
+    )
+    header = next(line for line in md.splitlines() if line.startswith("| | "))
+    assert header == "| | dqn | mu05 | changeable | dqn, env.segments=1 | mu1e6, agent.lr=0.5 |"
+    cells = {line.split(" | ")[0][2:]: line.split(" | ")[1:] for line in md.splitlines() if line.startswith("| ")}
+    assert cells["Operation time (s), ours"][0].startswith("20.0 [10.0, ")  # mean of 10, 20, 30; CI from data
+    assert cells["Operation time (s), paper"][:3] == ["300", "80", "35"]
+    assert cells["Convergence steps, ours"][0].startswith("780 [") and cells["Convergence steps, ours"][0].endswith(
+        "(3/3)"
+    )
+    assert cells["Convergence steps, ours"][2].startswith("— (0/1)")  # the too-short changeable curve
+    assert cells["Greedy loop-completion rate, ours"][0].startswith("67% [")
+    assert cells["Env-step budget"][0] == "5000" and cells["Env-step budget"][3] == "300"
+    # claim (b): convergence steps mu05 / dqn = mean(380, 400) / mean(580, 780, 980) = 390 / 780 = 0.5.
+    claim_b = next(line for line in md.splitlines() if line.startswith("| (b) "))
+    assert " | 0.5 | [" in claim_b and " | 2 / 3 | " in claim_b
+    # claim (d): final loss mu05 / dqn = 0.05 / 0.01 = 5, and every resample agrees: supported.
+    claim_d = next(line for line in md.splitlines() if line.startswith("| (d) "))
+    assert " | 5 | [4, 6] | " in claim_d and claim_d.endswith("| supported |")
+
+
+def test_cli_exits_1_with_one_line_when_no_job_finished(tmp_path: Path):
+    write_job(tmp_path / "s", "dqn/seed0/0", ["variant=dqn", "seed=0"])
+    for sweep in (tmp_path / "s", tmp_path / "missing"):
+        proc = cli("dqn_patrol.table2", str(sweep), "--out", str(tmp_path / "out"))
+        assert proc.returncode == 1 and proc.stderr.count("\n") == 1 and proc.stderr.startswith("error: no finished")
+    assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize("launcher", ["joblib", "submitit_local"])
+def test_multirun_on_a_launcher_then_aggregation(tmp_path: Path, launcher: str):
+    sweep, out = tmp_path / "sweep", tmp_path / "out"
+    proc = cli(
+        "dqn_patrol.train",
+        "-m",
+        f"hydra/launcher={launcher}",
+        "variant=dqn,changeable",
+        "seed=0",
+        *TINY,
+        f"hydra.sweep.dir={sweep}",
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    for rel in ("dqn/seed0/0", "changeable/seed0/1"):
+        assert (sweep / rel / "metrics.json").is_file() and (sweep / rel / ".hydra" / "overrides.yaml").is_file()
+    if launcher == "joblib":
+        proc = cli("dqn_patrol.table2", str(sweep), "--out", str(out), "--resamples", "1000")
+        assert proc.returncode == 0, proc.stderr
+        assert "2 runs finished, 0 failed" in proc.stdout
+    else:
+        aggregate(sweep, out, resamples=1000)
+    md = (out / "table2.md").read_text()
+    assert "| | dqn | changeable |" in md  # train.stop_on_loop and the budget do not split a column
+    rows = list(csv.DictReader((out / "runs.csv").open()))
+    assert [r["status"] for r in rows] == ["finished", "finished"]
+    assert {int(r["total_training_steps"]) for r in rows} == {(300 - 200) // 5}
+    assert math.isfinite(float(rows[0]["final_loss"]))
+    assert (out / "route.png").stat().st_size > 1000  # the changeable run's greedy patrol (Figure 9)
