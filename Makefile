@@ -34,6 +34,11 @@ lint: install
 table2: install
 	SEEDS=$(SEEDS) LAUNCHER=$(LAUNCHER) PYTHON=$(PY) bash experiments/table2.sh
 
+# Speed against Stable-Baselines3 (a bench-only dependency), env ceiling, profile: experiments/bench/results.md.
+bench: install
+	$(PY) -m pip install -q -e '.[dev,bench]'
+	$(PY) -m experiments.bench.run $(ARGS)
+
 tensorboard: install
 	.venv/bin/tensorboard --logdir $(or $(LOGDIR),outputs)
 

@@ -1,0 +1,1 @@
+"""``make bench``: throughput of dqn_patrol against Stable-Baselines3 DQN (see ``run.py``)."""

@@ -1,0 +1,923 @@
+"""``make bench``: how fast dqn_patrol trains, against Stable-Baselines3 DQN, and where its time goes.
+
+``python -m experiments.bench.run [--quick] [--out FILE]`` prints a Markdown report and writes it to
+``experiments/bench/results.md`` (and the raw numbers to ``results.json`` beside it):
+
+1. env steps per second of ``python -m dqn_patrol.train`` on a fixed budget (``env_steps / operation_time_s``
+   from metrics.json, the training loop alone, and over the whole process's wall time) against SB3 DQN with the
+   same hyperparameters on our registered env (``sb3_worker.py``; ``model.learn`` wall time and whole process),
+   alternating the two, several repeats, medians and the ratio ours/SB3;
+2. the env alone with random actions: the ceiling of the whole loop;
+3. the batched mode ``train.num_seeds=K`` (aggregate env steps per second), or "not available";
+4. a cProfile of one in-process training run, summarised by component;
+5. the TensorBoard logging cost: the same budget with the default ``train.log_every`` and with logging off;
+6. the replay memory footprint.
+
+Every run is a fresh process (or, for the profile, a fresh Trainer) in a temporary directory, deleted after.
+``--quick`` is a smoke mode (tiny budgets, one repeat) for tests; its numbers mean nothing.
+"""
+
+from __future__ import annotations
+
+import argparse
+import cProfile
+import dataclasses
+import importlib.util
+import json
+import os
+import platform
+import pstats
+import resource
+import shutil
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[2]
+HERE = Path(__file__).resolve().parent
+SB3_WORKER = HERE / "sb3_worker.py"
+DEFAULT_OUT = HERE / "results.md"
+LOG_OFF = 10**9  # train.log_every larger than any run's learning steps: TensorBoard gets no scalar at all
+LOGGING_TARGET_PCT = 5.0
+SUBPROCESS_TIMEOUT_S = 600
+
+# Section titles: tests/test_bench.py checks that each is in results.md.
+SECTIONS = (
+    "## Machine",
+    "## 1. Training throughput: dqn_patrol vs Stable-Baselines3 DQN",
+    "## 2. The environment alone (random actions)",
+    "## 3. Batched mode (train.num_seeds=K)",
+    "## 4. Where the time goes (cProfile)",
+    "## 5. TensorBoard logging cost",
+    "## 6. Replay memory footprint",
+)
+
+
+@dataclasses.dataclass(frozen=True)
+class Budget:
+    steps: int  # env steps of each training run (ours and SB3)
+    repeats: int  # alternating repeats of ours / SB3 / ours with logging off
+    env_steps: int  # random-action env steps per env measurement
+    env_repeats: int
+    batched_k: int  # agents of the batched run
+    batched_steps: int  # env steps of each batched agent
+    batched_repeats: int
+    profile_steps: int
+    batched_fallback: bool = True  # while the CLI lacks num_seeds: measure train_batched() directly instead
+
+
+FULL = Budget(
+    steps=20000,
+    repeats=7,
+    env_steps=50000,
+    env_repeats=3,
+    batched_k=32,
+    batched_steps=5000,
+    batched_repeats=2,
+    profile_steps=20000,
+)
+QUICK = Budget(
+    steps=600,
+    repeats=1,
+    env_steps=2000,
+    env_repeats=1,
+    batched_k=4,
+    batched_steps=300,
+    batched_repeats=1,
+    profile_steps=600,
+    batched_fallback=False,
+)
+
+
+def log(msg: str) -> None:
+    print(f"[bench] {msg}", file=sys.stderr, flush=True)
+
+
+def median(xs: Sequence[float]) -> float:
+    return float(statistics.median(xs)) if xs else float("nan")
+
+
+def fmt(x: float | None, digits: int = 0) -> str:
+    if x is None or not np.isfinite(x):
+        return "n/a"
+    return f"{x:,.{digits}f}"
+
+
+def train_overrides(steps: int, *extra: str) -> list[str]:
+    return [f"train.max_env_steps={steps}", "train.stop_on_loop=false", "train.progress=false", *extra]
+
+
+# ------------------------------------------------------------------------------------------------ runs
+
+
+def run_child(cmd: list[str]) -> tuple[subprocess.CompletedProcess[str], float, float]:
+    """Run ``cmd`` in the repository root; return it with its wall seconds and CPU seconds (user + sys).
+
+    The CPU time (from getrusage of the waited-for children) hardly depends on what else shares the CPU, unlike
+    the wall time, so it is the steadier measure on a busy machine.
+    """
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
+    started = time.perf_counter()
+    proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=SUBPROCESS_TIMEOUT_S)
+    wall = time.perf_counter() - started
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+    return proc, wall, cpu
+
+
+def _rate(n: float, seconds: float) -> float:
+    return n / seconds if seconds > 0 else float("nan")
+
+
+def run_ours(steps: int, seed: int, tmp: Path, *extra: str) -> dict[str, Any]:
+    """One ``python -m dqn_patrol.train`` process; its metrics plus whole-process wall seconds."""
+    run_dir = Path(tempfile.mkdtemp(prefix="ours-", dir=tmp))
+    cmd = [
+        sys.executable,
+        "-m",
+        "dqn_patrol.train",
+        *train_overrides(steps, f"seed={seed}", *extra),
+        f"hydra.run.dir={run_dir}",
+    ]
+    proc, wall, cpu = run_child(cmd)
+    if proc.returncode != 0:
+        raise RuntimeError(f"{' '.join(cmd)} failed ({proc.returncode}): {proc.stderr.strip()[-2000:]}")
+    metrics = json.loads((run_dir / "metrics.json").read_text())
+    shutil.rmtree(run_dir, ignore_errors=True)
+    op = float(metrics["operation_time_s"])
+    n = int(metrics["env_steps"])
+    return {
+        "env_steps": n,
+        "loop_s": op,
+        "wall_s": wall,
+        "cpu_s": cpu,
+        "loop_sps": _rate(n, op),
+        "wall_sps": _rate(n, wall),
+    }
+
+
+def sb3_available() -> bool:
+    return importlib.util.find_spec("stable_baselines3") is not None
+
+
+def run_sb3(steps: int, seed: int, tmp: Path) -> dict[str, Any]:
+    """One ``sb3_worker.py`` process: ``model.learn`` seconds plus whole-process wall seconds."""
+    out = tmp / f"sb3-{seed}-{time.monotonic_ns()}.json"
+    cmd = [sys.executable, str(SB3_WORKER), "--steps", str(steps), "--seed", str(seed), "--out", str(out)]
+    proc, wall, cpu = run_child(cmd)
+    if proc.returncode != 0:
+        raise RuntimeError(f"{' '.join(cmd)} failed ({proc.returncode}): {proc.stderr.strip()[-2000:]}")
+    r: dict[str, Any] = json.loads(out.read_text())
+    out.unlink()
+    n = int(r["env_steps"])
+    r.update(
+        loop_s=r["learn_s"],
+        wall_s=wall,
+        cpu_s=cpu,
+        loop_cpu_s=r["learn_cpu_s"],
+        loop_sps=_rate(n, r["learn_s"]),
+        wall_sps=_rate(n, wall),
+        loop_cpu_sps=_rate(n, r["learn_cpu_s"]),
+    )
+    return r
+
+
+def throughput(budget: Budget, tmp: Path) -> dict[str, Any]:
+    """Sections 1 and 5: ours (default logging), SB3 and ours with logging off, alternating, in rotating order."""
+    have_sb3 = sb3_available()
+    kinds: list[tuple[str, Callable[[int], dict[str, Any]]]] = [
+        ("ours", lambda seed: run_ours(budget.steps, seed, tmp)),
+        ("ours_log_off", lambda seed: run_ours(budget.steps, seed, tmp, f"train.log_every={LOG_OFF}")),
+    ]
+    if have_sb3:
+        kinds.insert(1, ("sb3", lambda seed: run_sb3(budget.steps, seed, tmp)))
+    runs: dict[str, list[dict[str, Any]]] = {name: [] for name, _ in kinds}
+    for i in range(budget.repeats):
+        order = kinds[i % len(kinds) :] + kinds[: i % len(kinds)]  # no kind always runs first (or last)
+        for name, fn in order:
+            r = fn(i)
+            runs[name].append(r)
+            log(
+                f"repeat {i + 1}/{budget.repeats} {name}: {r['loop_sps']:,.0f} steps/s (loop), "
+                f"{r['wall_s']:.1f} s wall, {r['cpu_s']:.1f} s CPU"
+            )
+    return {"have_sb3": have_sb3, "runs": runs}
+
+
+def summary(runs: list[dict[str, Any]]) -> dict[str, float]:
+    out = {k: median([r[k] for r in runs]) for k in ("loop_sps", "wall_sps", "loop_s", "wall_s", "cpu_s")}
+    out["best_loop_s"] = min(r["loop_s"] for r in runs)  # contention only ever adds time: the best run is the
+    out["best_loop_sps"] = max(r["loop_sps"] for r in runs)  # least disturbed one
+    return out
+
+
+# ---------------------------------------------------------------------------------------- env ceiling
+
+
+def env_rate(env: Any, n: int, seed: int) -> float:
+    """Env steps per second with uniform random actions (drawn up front), resetting on every episode end."""
+    actions = np.random.default_rng(seed).integers(0, int(env.action_space.n), size=n).tolist()
+    env.reset(seed=seed)
+    started = time.perf_counter()
+    for a in actions:
+        _, _, terminated, truncated, _ = env.step(a)
+        if terminated or truncated:
+            env.reset()
+    return n / (time.perf_counter() - started)
+
+
+def env_ceiling(budget: Budget) -> dict[str, Any]:
+    import gymnasium as gym
+
+    from dqn_patrol import ENV_ID
+    from dqn_patrol.config import compose_config
+    from dqn_patrol.train import make_env
+
+    raw = make_env(compose_config([]))  # exactly the env the Trainer steps (no wrappers)
+    made = gym.make(ENV_ID)  # what SB3 gets: gym.make's PassiveEnvChecker + OrderEnforcing wrappers
+    rates: dict[str, list[float]] = {"raw": [], "gym_make": []}
+    for i in range(budget.env_repeats):
+        rates["raw"].append(env_rate(raw, budget.env_steps, i))
+        rates["gym_make"].append(env_rate(made, budget.env_steps, i))
+    log(f"env alone: {median(rates['raw']):,.0f} steps/s (raw), {median(rates['gym_make']):,.0f} (gym.make)")
+    return {"raw_sps": median(rates["raw"]), "gym_make_sps": median(rates["gym_make"]), "rates": rates}
+
+
+# -------------------------------------------------------------------------------------------- batched
+
+BATCHED_IN_PROCESS = """
+import json, sys, time
+from pathlib import Path
+from dqn_patrol.batched import train_batched
+from dqn_patrol.config import compose_config
+cfg = compose_config(sys.argv[2:])
+started = time.perf_counter()
+metrics = train_batched(cfg, Path(sys.argv[1]))
+print(json.dumps({"call_s": time.perf_counter() - started, "metrics": metrics}))
+"""
+
+
+def batched(budget: Budget, tmp: Path) -> dict[str, Any]:
+    """``python -m dqn_patrol.train train.num_seeds=K``; "not available" unless it writes K seed directories."""
+    k, steps = budget.batched_k, budget.batched_steps
+    overrides = train_overrides(steps, f"train.num_seeds={k}")
+    result: dict[str, Any] = {"k": k, "steps": steps, "available": False, "runs": []}
+    for i in range(budget.batched_repeats):
+        run_dir = Path(tempfile.mkdtemp(prefix="batched-", dir=tmp))
+        cmd = [sys.executable, "-m", "dqn_patrol.train", *overrides, f"hydra.run.dir={run_dir}"]
+        proc, wall, _cpu = run_child(cmd)
+        seed_files = [run_dir / f"seed{s}" / "metrics.json" for s in range(k)]
+        if proc.returncode != 0:
+            lines = proc.stderr.strip().splitlines()
+            result["reason"] = f"the CLI failed (exit {proc.returncode}): {lines[-1] if lines else ''}"
+        elif not all(f.exists() for f in seed_files):
+            single = (run_dir / "metrics.json").exists()
+            result["reason"] = (
+                "the CLI accepted train.num_seeds but trained a single agent (batched mode not wired into "
+                "dqn_patrol.train yet)"
+                if single
+                else "the CLI wrote no seed directories"
+            )
+        else:
+            ms = [json.loads(f.read_text()) for f in seed_files]
+            result["runs"].append(_batched_run(ms, wall))
+            result["available"] = True
+            log(f"batched K={k} repeat {i + 1}: {result['runs'][-1]['loop_sps']:,.0f} agg steps/s (loop)")
+        shutil.rmtree(run_dir, ignore_errors=True)
+        if not result["available"]:
+            break
+    if not result["available"]:
+        log(f"batched (CLI): not available: {result['reason']}")
+        if budget.batched_fallback:
+            result["in_process"] = batched_in_process(k, steps, overrides, tmp)
+    return result
+
+
+def _batched_run(ms: list[dict[str, Any]], wall: float) -> dict[str, float]:
+    total = sum(int(m["env_steps"]) for m in ms)
+    loop = max(float(m["operation_time_s"]) for m in ms)  # every seed's time runs from the batch's start
+    return {"agent_steps": total, "loop_s": loop, "wall_s": wall, "loop_sps": total / loop, "wall_sps": total / wall}
+
+
+def batched_in_process(k: int, steps: int, overrides: list[str], tmp: Path) -> dict[str, Any] | None:
+    """While the CLI is not wired: ``dqn_patrol.batched.train_batched`` called directly, for information."""
+    if importlib.util.find_spec("dqn_patrol.batched") is None:
+        return None
+    run_dir = Path(tempfile.mkdtemp(prefix="batched-ip-", dir=tmp))
+    cmd = [sys.executable, "-c", BATCHED_IN_PROCESS, str(run_dir), *overrides]
+    proc, wall, _cpu = run_child(cmd)
+    shutil.rmtree(run_dir, ignore_errors=True)
+    if proc.returncode != 0:
+        lines = proc.stderr.strip().splitlines()
+        return {"error": lines[-1] if lines else f"exit {proc.returncode}"}
+    out = json.loads(proc.stdout.strip().splitlines()[-1])
+    r = _batched_run(out["metrics"], wall)
+    log(f"batched K={k} via train_batched(): {r['loop_sps']:,.0f} agg steps/s (loop)")
+    return r
+
+
+# -------------------------------------------------------------------------------------------- profile
+
+FuncKey = tuple[str, int, str]
+
+
+def _is(func: FuncKey, file_suffix: str, name: str | None = None) -> bool:
+    return func[0].replace(os.sep, "/").endswith(file_suffix) and (name is None or func[2] == name)
+
+
+def _find(stats: dict[FuncKey, Any], file_suffix: str, name: str) -> FuncKey | None:
+    return next((f for f in stats if _is(f, file_suffix, name)), None)
+
+
+def _callees(stats: dict[FuncKey, Any], parent: FuncKey) -> dict[FuncKey, float]:
+    """Cumulative seconds spent in each function called directly from ``parent`` (from those calls only)."""
+    out: dict[FuncKey, float] = {}
+    for func, (_cc, _nc, _tt, _ct, callers) in stats.items():
+        entry = callers.get(parent)
+        if entry is not None:
+            out[func] = out.get(func, 0.0) + float(entry[3])
+    return out
+
+
+ENV = "env step/observe/reset"
+ACT = "acting (epsilon-greedy + Eval_net forward)"
+LEARN = "learning step"
+REPLAY_ADD = "replay add"
+REPLAY_SAMPLE = "replay sample"
+LOGGING = "logging (TensorBoard scalars)"
+GREEDY_CHECKS = "greedy patrol checks"
+CHECKPOINTS = "checkpoints"
+OTHER = "other (loop body, episode bookkeeping, mu schedule)"
+COMPONENTS = (LEARN, ENV, ACT, REPLAY_ADD, REPLAY_SAMPLE, LOGGING, GREEDY_CHECKS, CHECKPOINTS, OTHER)
+
+FORWARD = "forward (Eval_net + Target_net)"
+BACKWARD = "backward"
+OPT_STEP = "optimizer step (RMSprop)"
+ZERO_GRAD = "zero_grad"
+TD = "TD target (eq. 4)"
+LOSS = "loss (eq. 5)"
+SYNC = "Target_net copy"
+GLUE = "numpy->tensor, gather, no_grad, .item(), learn()'s own Python"
+
+
+def _is_forward(func: FuncKey) -> bool:
+    return func[2] in ("_wrapped_call_impl", "_call_impl") or _is(func, "dqn_patrol/networks.py")
+
+
+def _loop_component(func: FuncKey) -> str:
+    if _is(func, "dqn_patrol/env.py"):
+        return ENV
+    if _is(func, "dqn_patrol/agent.py", "act"):
+        return ACT
+    if _is(func, "dqn_patrol/agent.py", "learn"):
+        return LEARN
+    if _is(func, "dqn_patrol/replay.py", "add"):
+        return REPLAY_ADD
+    if _is(func, "dqn_patrol/replay.py", "sample"):
+        return REPLAY_SAMPLE
+    if _is(func, "dqn_patrol/train.py", "_log_learn"):
+        return LOGGING
+    if _is(func, "dqn_patrol/train.py", "_greedy_check"):
+        return GREEDY_CHECKS
+    if _is(func, "dqn_patrol/train.py", "save"):
+        return CHECKPOINTS
+    return OTHER
+
+
+def _learn_component(func: FuncKey) -> str:
+    path = func[0].replace(os.sep, "/")
+    if _is_forward(func):
+        return FORWARD
+    if _is(func, "torch/_tensor.py", "backward"):
+        return BACKWARD
+    if "/torch/optim/" in path:
+        return ZERO_GRAD if func[2] == "zero_grad" else OPT_STEP
+    if func[2] == "zero_grad" or path.endswith("torch/_compile.py"):  # zero_grad is behind torch._disable_dynamo
+        return ZERO_GRAD
+    if func[2] == "td_target":
+        return TD
+    if func[2] in ("mse_loss", "smooth_l1_loss", "huber_loss"):
+        return LOSS
+    if func[2] == "sync_target":
+        return SYNC
+    return GLUE
+
+
+def _timed(fn: Callable[..., Any], totals: dict[str, float], name: str) -> Callable[..., Any]:
+    clock = time.perf_counter
+
+    def wrapper(*args: Any, **kwargs: Any) -> Any:
+        t0 = clock()
+        try:
+            return fn(*args, **kwargs)
+        finally:
+            totals[name] += clock() - t0
+
+    return wrapper
+
+
+def direct_timing(cfg: Any, run_dir: Path) -> dict[str, Any]:
+    """The loop's components timed with perf_counter wrappers on one Trainer's objects (no profiler).
+
+    Each wrapper costs well under a microsecond, against hundreds per env step, so these shares are close
+    to the unprofiled run's. What is not wrapped (or no longer exists under these names) counts as "other".
+    """
+    from dqn_patrol.train import Trainer
+
+    trainer = Trainer(cfg, run_dir)
+    totals = dict.fromkeys(COMPONENTS, 0.0)
+    targets = [
+        (trainer.env, "step", ENV),
+        (trainer.env, "reset", ENV),
+        (trainer.agent, "act", ACT),
+        (trainer.agent, "learn", LEARN),
+        (trainer.memory, "add", REPLAY_ADD),
+        (trainer.memory, "sample", REPLAY_SAMPLE),
+        (trainer, "_log_learn", LOGGING),
+        (trainer, "_greedy_check", GREEDY_CHECKS),
+    ]  # not Trainer.save: without train.checkpoint_every it runs only after the loop
+    for obj, attr, name in targets:
+        if callable(getattr(obj, attr, None)):
+            setattr(obj, attr, _timed(getattr(obj, attr), totals, name))  # an instance attribute shadows the method
+    metrics = trainer.run()
+    loop_s = float(trainer.progress.elapsed_s)
+    totals[OTHER] = loop_s - sum(v for k, v in totals.items() if k != OTHER)
+    return {"steps": int(metrics["env_steps"]), "loop_s": loop_s, "parts": totals}
+
+
+def profile(budget: Budget, tmp: Path) -> dict[str, Any]:
+    """One training run timed directly, then one under cProfile, both in-process (``train(cfg, run_dir)``)."""
+    from dqn_patrol.config import compose_config
+    from dqn_patrol.train import train
+
+    # A short run first loads what the Trainer imports lazily (TensorBoard, torch internals), so neither
+    # measured run pays for imports.
+    warm = compose_config(train_overrides(compose_config([]).agent.learn_start + 50))
+    train(warm, Path(tempfile.mkdtemp(prefix="warmup-", dir=tmp)))
+    cfg = compose_config(train_overrides(budget.profile_steps))
+    direct = direct_timing(cfg, Path(tempfile.mkdtemp(prefix="direct-", dir=tmp)))
+    log(f"direct timing: loop {direct['loop_s']:.2f} s")
+
+    run_dir = Path(tempfile.mkdtemp(prefix="profile-", dir=tmp))
+    prof = cProfile.Profile()
+    started = time.perf_counter()
+    prof.enable()
+    metrics = train(cfg, run_dir)
+    prof.disable()
+    total = time.perf_counter() - started
+    stats: dict[FuncKey, Any] = pstats.Stats(prof).stats  # type: ignore[attr-defined]
+
+    loop = _find(stats, "dqn_patrol/train.py", "_loop")
+    learn = _find(stats, "dqn_patrol/agent.py", "learn")
+    greedy = _find(stats, "dqn_patrol/agent.py", "greedy")
+    assert loop is not None and learn is not None, "the profile holds no training loop"
+    loop_s = float(stats[loop][3])
+    parts = dict.fromkeys(COMPONENTS, 0.0)
+    for func, sec in _callees(stats, loop).items():
+        parts[_loop_component(func)] += sec
+    parts[OTHER] += float(stats[loop][2])  # the loop's own Python
+
+    learn_s = float(stats[learn][3])
+    learn_parts = dict.fromkeys((FORWARD, BACKWARD, OPT_STEP, ZERO_GRAD, TD, LOSS, SYNC, GLUE), 0.0)
+    for func, sec in _callees(stats, learn).items():
+        learn_parts[_learn_component(func)] += sec
+    learn_parts[GLUE] += float(stats[learn][2])
+
+    # Acting: the share of greedy() (all its callers) spent in the network's forward, applied to act().
+    forward_share = None
+    if greedy is not None and stats[greedy][3] > 0:
+        fwd = sum(s for f, s in _callees(stats, greedy).items() if _is_forward(f))
+        forward_share = fwd / float(stats[greedy][3])
+
+    top = sorted(stats.items(), key=lambda kv: kv[1][2], reverse=True)[:15]
+    func_name: Callable[[FuncKey], str] = pstats.func_std_string  # type: ignore[attr-defined]
+    top_rows = [(_short(func_name(f)), int(v[1]), float(v[2]), float(v[3])) for f, v in top]
+    log(f"profile: loop {loop_s:.1f} s of {total:.1f} s (profiled)")
+    return {
+        "steps": int(metrics["env_steps"]),
+        "learn_steps": int(metrics["total_training_steps"]),
+        "log_every": int(cfg.train.log_every),
+        "total_s": total,
+        "loop_s": loop_s,
+        "parts": parts,
+        "learn_s": learn_s,
+        "learn_parts": learn_parts,
+        "act_forward_share": forward_share,
+        "top": top_rows,
+        "direct": direct,
+    }
+
+
+def _short(name: str) -> str:
+    """A function's location relative to the repository or site-packages."""
+    for prefix in (str(ROOT) + os.sep, *(p + os.sep for p in sys.path if p.endswith("site-packages"))):
+        name = name.replace(prefix, "")
+    return name
+
+
+# ------------------------------------------------------------------------------------------- logging
+
+LOG_TAGS = ("loss", "episode_reward", "episode_length", "epsilon_random", "mu", "segment", "episode")
+
+
+def log_point_cost(points: int, tmp: Path) -> dict[str, float]:
+    """CPU and wall seconds of one TensorBoard point as ``Trainer._log_learn`` writes it (7 scalars).
+
+    Measured with process_time(), which counts every thread of this process, so the event writer's background
+    thread (serialising, CRC, file writes) is included; ``close()`` drains its queue inside the measurement.
+    """
+    from torch.utils.tensorboard import SummaryWriter
+
+    writer = SummaryWriter(str(Path(tempfile.mkdtemp(prefix="tb-", dir=tmp))))
+    writer.add_scalar("train/warmup", 0.0, 0)
+    cpu0, wall0 = time.process_time(), time.perf_counter()
+    for i in range(1, points + 1):
+        for tag in LOG_TAGS:
+            writer.add_scalar(f"train/{tag}", float(i), i)
+    writer.close()
+    cpu, wall = time.process_time() - cpu0, time.perf_counter() - wall0
+    return {"points": points, "cpu_s_per_point": cpu / points, "wall_s_per_point": wall / points}
+
+
+# -------------------------------------------------------------------------------------------- replay
+
+
+def replay_footprint() -> dict[str, Any]:
+    from dqn_patrol.config import compose_config
+    from dqn_patrol.replay import ReplayMemory
+    from dqn_patrol.train import make_env
+
+    cfg = compose_config([])
+    obs_dim = int(make_env(cfg).observation_space.shape[0])  # type: ignore[index]
+    per = ReplayMemory.bytes_per_transition(obs_dim)
+    allocated = ReplayMemory(cfg.agent.memory_size, obs_dim, np.random.default_rng(0)).nbytes
+    return {"obs_dim": obs_dim, "capacity": cfg.agent.memory_size, "per_transition": per, "allocated": allocated}
+
+
+# -------------------------------------------------------------------------------------------- machine
+
+
+def machine() -> dict[str, Any]:
+    import torch
+
+    model = "unknown"
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                model = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    facts: dict[str, Any] = {
+        "cpu": model,
+        "logical_cpus": os.cpu_count(),
+        "usable_cpus": len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count(),
+        "python": platform.python_version(),
+        "torch": torch.__version__,
+        "numpy": np.__version__,
+        "platform": platform.platform(),
+        "date": time.strftime("%Y-%m-%d %H:%M:%S %Z"),
+    }
+    for pkg in ("gymnasium", "stable_baselines3"):
+        try:
+            facts[pkg] = __import__(pkg).__version__
+        except ImportError:
+            facts[pkg] = "not installed"
+    return facts
+
+
+def loadavg() -> str:
+    try:
+        return " / ".join(f"{x:.2f}" for x in os.getloadavg())
+    except OSError:
+        return "n/a"
+
+
+# -------------------------------------------------------------------------------------------- report
+
+
+def table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> list[str]:
+    out = ["| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|"]
+    out += ["| " + " | ".join(r) + " |" for r in rows]
+    return out
+
+
+def report(res: dict[str, Any]) -> str:
+    b: Budget = res["budget"]
+    m = res["machine"]
+    tp = res["throughput"]
+    ours = summary(tp["runs"]["ours"])
+    off = summary(tp["runs"]["ours_log_off"])
+    lines = [
+        "# dqn_patrol benchmark (`make bench`)",
+        "",
+        f"Written by `python -m experiments.bench.run{' --quick' if res['quick'] else ''}` in {res['elapsed_s']:.0f} s"
+        f" on {m['date']}."
+        + (" **Quick smoke mode: tiny budgets, one repeat; the numbers mean nothing.**" if res["quick"] else ""),
+        "",
+        SECTIONS[0],
+        "",
+        f"- CPU: {m['cpu']}; {m['logical_cpus']} logical CPUs ({m['usable_cpus']} usable by this process)",
+        f"- Python {m['python']}, torch {m['torch']}, numpy {m['numpy']}, gymnasium {m['gymnasium']}, "
+        f"stable-baselines3 {m['stable_baselines3']}; {m['platform']}",
+        f"- Load average (1/5/15 min) at the start: {res['load_start']}, at the end: {res['load_end']}. Other "
+        "processes may share the CPU (this is a shared machine), so absolute figures can vary by tens of per cent "
+        "between runs; the runs alternate so that ratios are less affected.",
+        "- Every run: torch.set_num_threads(1), device cpu, one process per run, default config (ring30, variant "
+        "changeable, Table 1 hyperparameters) unless stated.",
+        "",
+        SECTIONS[1],
+        "",
+        f"Budget: {b.steps:,} env steps per run (`train.max_env_steps={b.steps} train.stop_on_loop=false`), "
+        f"{b.repeats} repeats, ours and SB3 alternating (rotating order); medians. *Loop* = ours: "
+        "`env_steps / operation_time_s` from metrics.json (the training loop alone); SB3: `env_steps / "
+        "model.learn() wall time`; *best* = the fastest repeat (other processes only ever slow a run down). "
+        "*Process* = env steps / wall time of the whole process (Python start, imports, setup, the loop, final "
+        "greedy patrol and checkpoint for ours; model construction for SB3); process CPU = its user + sys "
+        "seconds (getrusage).",
+        "",
+    ]
+
+    def row(label: str, x: dict[str, float]) -> list[str]:
+        return [
+            label,
+            fmt(x["loop_sps"]),
+            fmt(x["best_loop_sps"]),
+            fmt(x["loop_s"], 2),
+            fmt(x["wall_sps"]),
+            fmt(x["wall_s"], 2),
+            fmt(x["cpu_s"], 2),
+        ]
+
+    rows = [row("dqn_patrol (`python -m dqn_patrol.train`)", ours)]
+    if tp["have_sb3"]:
+        sb3 = summary(tp["runs"]["sb3"])
+        rows.append(row("Stable-Baselines3 DQN", sb3))
+        rows.append(
+            [
+                "**ratio ours / SB3**",
+                f"**{ours['loop_sps'] / sb3['loop_sps']:.2f}x**",
+                f"**{ours['best_loop_sps'] / sb3['best_loop_sps']:.2f}x**",
+                "",
+                f"**{ours['wall_sps'] / sb3['wall_sps']:.2f}x**",
+                "",
+                "",
+            ]
+        )
+    header = ["", "loop steps/s", "best loop steps/s", "loop s", "process steps/s", "process s", "process CPU s"]
+    lines += table(header, rows)
+    lines.append("")
+    if tp["have_sb3"]:
+        s0 = tp["runs"]["sb3"][0]
+        lines += [
+            "Per repeat (loop steps/s): ours "
+            + ", ".join(fmt(r["loop_sps"]) for r in tp["runs"]["ours"])
+            + "; SB3 "
+            + ", ".join(fmt(r["loop_sps"]) for r in tp["runs"]["sb3"])
+            + ".",
+            "",
+            "SB3 settings (experiments/bench/sb3_worker.py): `DQN('MlpPolicy', gym.make('dqn_patrol/PatrolRing-v0'), "
+            "learning_rate=0.01, gamma=0.9, batch_size=32, buffer_size=20000, learning_starts=200, "
+            "train_freq=(5, 'step'), gradient_steps=1, target_update_interval=1000, exploration_initial_eps=0.1, "
+            "exploration_final_eps=0.1, max_grad_norm=1e10, policy_kwargs={net_arch: [64, 64], activation_fn: ReLU, "
+            "optimizer_class: RMSprop, optimizer_kwargs: {alpha: 0.9}}, device='cpu', verbose=0)` and an empty "
+            f"Logger. It did {s0['n_updates']:,} gradient steps per run (ours: one every 5 env steps after 200, the "
+            "same count). Differences that do not change the cost per step: SB3's loss is smooth L1 (Huber), ours "
+            "the MSE of eq. (5); SB3 still runs clip_grad_norm_ (never binding at 1e10); target_update_interval "
+            "is in env steps in SB3 (1000 = 200 learning steps x 5); SB3's env is gym.make's default (mu = 0, no "
+            "mu schedule) wrapped in Monitor and DummyVecEnv, ours steps the env directly with the changeable-mu "
+            "schedule; reward values do not change the env's cost.",
+        ]
+    else:
+        lines.append(
+            "Stable-Baselines3: not available (stable-baselines3 is not installed: `pip install -e '.[bench]'`)."
+        )
+    lines.append("")
+
+    env = res["env"]
+    lines += [
+        SECTIONS[2],
+        "",
+        f"{b.env_steps:,} steps with uniformly random actions (drawn up front), reset at every episode end, "
+        f"median of {b.env_repeats}:",
+        "",
+    ]
+    lines += table(
+        ["env", "steps/s", "µs/step"],
+        [
+            ["PatrolRingEnv as the Trainer steps it", fmt(env["raw_sps"]), fmt(1e6 / env["raw_sps"], 1)],
+            ["`gym.make('dqn_patrol/PatrolRing-v0')` (as SB3 gets it)", fmt(env["gym_make_sps"]), ""],
+        ],
+    )
+    lines += [
+        "",
+        f"The whole training loop runs at {ours['loop_sps'] / env['raw_sps']:.0%} of the env's ceiling: the env "
+        f"takes about {1e6 / env['raw_sps']:.0f} µs of the {1e6 / ours['loop_sps']:.0f} µs an env step of training "
+        "costs (unprofiled figures).",
+        "",
+        SECTIONS[3],
+        "",
+    ]
+    bt = res["batched"]
+    if bt["available"]:
+        runs = bt["runs"]
+        agg = median([r["loop_sps"] for r in runs])
+        lines += [
+            f"`python -m dqn_patrol.train train.num_seeds={bt['k']} train.max_env_steps={bt['steps']} "
+            f"train.stop_on_loop=false`, {len(runs)} repeat(s), medians: aggregate "
+            f"**{fmt(agg)} env steps/s** (all {bt['k']} agents, loop time = the longest seed's operation_time_s), "
+            f"{fmt(median([r['wall_sps'] for r in runs]))} over the whole process; "
+            f"{agg / ours['loop_sps']:.1f}x one agent's {fmt(ours['loop_sps'])}.",
+        ]
+    else:
+        lines.append(f"`train.num_seeds={bt['k']}` via the CLI: **not available** ({bt['reason']}).")
+        ip = bt.get("in_process")
+        if ip and "error" not in ip:
+            lines += [
+                "",
+                f"For information, `dqn_patrol.batched.train_batched` called directly (K={bt['k']}, "
+                f"{bt['steps']:,} env steps each, one run): aggregate {fmt(ip['loop_sps'])} env steps/s in the loop, "
+                f"{fmt(ip['wall_sps'])} over the whole process; {ip['loop_sps'] / ours['loop_sps']:.1f}x one agent.",
+            ]
+        elif ip:
+            lines += ["", f"`dqn_patrol.batched.train_batched` called directly failed: {ip['error']}"]
+    lines.append("")
+
+    pr = res["profile"]
+    direct = pr["direct"]
+    loop_s, d_loop = pr["loop_s"], direct["loop_s"]
+    lines += [
+        SECTIONS[4],
+        "",
+        f"Two in-process runs of `train(compose_config([...]), run_dir)` ({pr['steps']:,} env steps, "
+        f"{pr['learn_steps']:,} learning steps each) after a short warm-up run (lazy imports): one with "
+        "perf_counter wrappers around the loop's calls (env.step/reset, agent.act, agent.learn, memory.add/sample, "
+        f"logging, greedy checks; negligible overhead): loop {d_loop:.2f} s; one under cProfile: loop "
+        f"{loop_s:.2f} s (the whole call {pr['total_s']:.2f} s, adding the SummaryWriter, the final greedy patrol "
+        f"and the checkpoint). cProfile's per-call overhead ({loop_s / d_loop:.1f}x here) inflates Python-heavy "
+        "parts (the env, the loop) more than the torch kernels, so the direct column is the one to trust for "
+        "the top-level split, cProfile for the inside of the learning step.",
+        "",
+    ]
+    order = sorted(COMPONENTS, key=lambda k: direct["parts"].get(k, 0.0), reverse=True)
+    rows = [
+        [
+            name,
+            f"{direct['parts'].get(name, 0.0) / d_loop:.1%}",
+            fmt(direct["parts"].get(name, 0.0) * 1e6 / direct["steps"], 1),
+            f"{pr['parts'].get(name, 0.0) / loop_s:.1%}",
+        ]
+        for name in order
+        if direct["parts"].get(name, 0.0) or pr["parts"].get(name, 0.0)
+    ]
+    lines += table(["component", "share of loop (direct)", "µs per env step (direct)", "share (cProfile)"], rows)
+    n_learn = max(pr["learn_steps"], 1)
+    learn_direct = direct["parts"].get(LEARN, 0.0)
+    lines += [
+        "",
+        f"Inside the learning step (cProfile; {pr['learn_s'] * 1e6 / n_learn:.0f} µs per learning step profiled, "
+        f"{learn_direct * 1e6 / n_learn:.0f} µs unprofiled; one learning step per {pr['steps'] / n_learn:.1f} "
+        "env steps):",
+        "",
+    ]
+    lparts = sorted(pr["learn_parts"].items(), key=lambda kv: kv[1], reverse=True)
+    rows = [[name, f"{sec / pr['learn_s']:.1%}", fmt(sec * 1e6 / n_learn, 1)] for name, sec in lparts if sec > 0]
+    lines += table(["part", "share of learning step", "µs per learning step (profiled)"], rows)
+    if pr["act_forward_share"] is not None:
+        lines += [
+            "",
+            f"Acting: {pr['act_forward_share']:.0%} of `greedy()` (cProfile) is the Eval_net forward (the rest: "
+            "argmax, conversions, no_grad).",
+        ]
+    lines += ["", "Top functions by own time (cProfile, whole call):", ""]
+    rows = [[f"`{name}`", f"{calls:,}", f"{tt:.3f}", f"{ct:.3f}"] for name, calls, tt, ct in pr["top"]]
+    lines += table(["function", "calls", "own s", "cumulative s"], rows)
+    lines.append("")
+
+    def pct(x: float, base: float) -> float:
+        return (x - base) / base * 100 if base > 0 else float("nan")
+
+    diffs = [pct(a["loop_s"], c["loop_s"]) for a, c in zip(tp["runs"]["ours"], tp["runs"]["ours_log_off"], strict=True)]
+    lp = res["log_point"]
+    n_points = pr["learn_steps"] // pr["log_every"]  # log points of a run at the default log_every
+    micro_overhead = n_points * lp["cpu_s_per_point"] / d_loop * 100
+    wall_overhead = pct(ours["loop_s"], off["loop_s"])
+    best_overhead = pct(ours["best_loop_s"], off["best_loop_s"])
+    direct_overhead = direct["parts"][LOGGING] / max(d_loop - direct["parts"][LOGGING], 1e-9) * 100
+    verdict = "within" if max(direct_overhead, micro_overhead) <= LOGGING_TARGET_PCT else "**over**"
+    lines += [
+        SECTIONS[5],
+        "",
+        f"The same budget ({b.steps:,} env steps, {b.repeats} repeats, alternating with the runs above), "
+        f"the default `train.log_every={pr['log_every']}` (a point of 7 scalars every {pr['log_every']} learning "
+        "steps) against "
+        f"`train.log_every={LOG_OFF}` (no scalar written; the SummaryWriter is still opened and closed); medians:",
+        "",
+    ]
+    lines += table(
+        ["logging", "loop s", "best loop s", "loop steps/s", "process s"],
+        [
+            [
+                f"default (log_every={pr['log_every']})",
+                fmt(ours["loop_s"], 3),
+                fmt(ours["best_loop_s"], 3),
+                fmt(ours["loop_sps"]),
+                fmt(ours["wall_s"], 2),
+            ],
+            ["off", fmt(off["loop_s"], 3), fmt(off["best_loop_s"], 3), fmt(off["loop_sps"]), fmt(off["wall_s"], 2)],
+        ],
+    )
+    lines += [
+        "",
+        "Overhead of TensorBoard logging, four ways:",
+        "",
+        f"- loop wall time, default vs off, medians: **{wall_overhead:+.1f}%** (per repeat: "
+        + ", ".join(f"{d:+.1f}%" for d in diffs)
+        + f"; median of these paired differences {median(diffs):+.1f}%);",
+        f"- the same, best repeat of each: **{best_overhead:+.1f}%**;",
+        f"- direct timing of `Trainer._log_learn` in the run of section 4: **{direct_overhead:.1f}%** of the rest "
+        f"of the loop ({direct['parts'][LOGGING] * 1e3:.0f} ms in {d_loop:.2f} s);",
+        f"- a micro-benchmark of one log point (7 `add_scalar` calls, {lp['points']:,} points, process CPU time "
+        f"with the writer's background thread and the final flush): {lp['cpu_s_per_point'] * 1e6:.0f} µs CPU "
+        f"({lp['wall_s_per_point'] * 1e6:.0f} µs wall) per point; a run of {pr['learn_steps']:,} learning steps "
+        f"writes {n_points} points: **{micro_overhead:.1f}%** of the loop above.",
+        "",
+        "The wall-time comparisons include everything logging costs, but on a shared CPU their run-to-run noise "
+        "(see the per-repeat figures) is larger than the effect; the direct timing (main thread) and the "
+        "micro-benchmark (all threads) measure the cost itself. Verdict from those two: "
+        f"{verdict} the {LOGGING_TARGET_PCT:.0f}% target.",
+        "",
+    ]
+
+    rp = res["replay"]
+    lines += [
+        SECTIONS[6],
+        "",
+        f"`ReplayMemory.bytes_per_transition({rp['obs_dim']})` = **{rp['per_transition']} bytes** (obs and next obs "
+        f"{rp['obs_dim']} float32 each, action int64, reward float32, terminal bool); the default memory_size "
+        f"{rp['capacity']:,} preallocates **{rp['allocated']:,} bytes ({rp['allocated'] / 2**20:.1f} MiB)** "
+        f"(`ReplayMemory.nbytes`; expected {rp['per_transition'] * rp['capacity']:,}), all at the start of a run.",
+    ]
+    if tp["have_sb3"]:
+        s0 = tp["runs"]["sb3"][0]
+        lines.append(
+            f"For comparison SB3's ReplayBuffer for the same capacity holds {s0['replay_bytes']:,} bytes "
+            f"({s0['replay_bytes'] / s0['replay_capacity']:.0f} bytes per transition)."
+        )
+    lines.append("")
+    return "\n".join(lines)
+
+
+def _jsonable(x: Any) -> Any:
+    if dataclasses.is_dataclass(x) and not isinstance(x, type):
+        return dataclasses.asdict(x)
+    if isinstance(x, dict):
+        return {str(k): _jsonable(v) for k, v in x.items()}
+    if isinstance(x, list | tuple):
+        return [_jsonable(v) for v in x]
+    return x
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description="dqn_patrol throughput benchmark against Stable-Baselines3 DQN")
+    parser.add_argument("--quick", action="store_true", help="smoke mode: tiny budgets, one repeat")
+    parser.add_argument("--out", type=Path, default=DEFAULT_OUT, help=f"Markdown report (default {DEFAULT_OUT})")
+    parser.add_argument("--steps", type=int, help="env steps per training run (and of the profile)")
+    parser.add_argument("--repeats", type=int, help="alternating repeats")
+    args = parser.parse_args(argv)
+    budget = QUICK if args.quick else FULL
+    if args.steps is not None:
+        budget = dataclasses.replace(budget, steps=args.steps, profile_steps=args.steps)
+    if args.repeats is not None:
+        budget = dataclasses.replace(budget, repeats=args.repeats)
+
+    started = time.perf_counter()
+    res: dict[str, Any] = {"quick": args.quick, "budget": budget, "load_start": loadavg(), "machine": machine()}
+    with tempfile.TemporaryDirectory(prefix="dqn_patrol-bench-") as tmp_name:
+        tmp = Path(tmp_name)
+        res["throughput"] = throughput(budget, tmp)
+        res["batched"] = batched(budget, tmp)
+        res["env"] = env_ceiling(budget)
+        res["profile"] = profile(budget, tmp)
+        res["log_point"] = log_point_cost(200 if args.quick else 2000, tmp)
+    res["replay"] = replay_footprint()
+    res["load_end"] = loadavg()
+    res["elapsed_s"] = time.perf_counter() - started
+
+    text = report(res)
+    print(text)
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(text)
+    args.out.with_suffix(".json").write_text(json.dumps(_jsonable(res), indent=2) + "\n")
+    log(f"wrote {args.out} and {args.out.with_suffix('.json')} in {res['elapsed_s']:.0f} s")
+
+
+if __name__ == "__main__":
+    main()

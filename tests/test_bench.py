@@ -1,0 +1,62 @@
+"""Issue 5: ``make bench`` (experiments/bench/run.py) in its quick smoke mode writes every section."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+from pathlib import Path
+
+import pytest
+
+from tests.conftest import PYTHON, ROOT
+
+
+@pytest.fixture(scope="module")
+def quick_report(tmp_path_factory: pytest.TempPathFactory) -> tuple[str, dict]:
+    out = tmp_path_factory.mktemp("bench") / "results.md"
+    cmd = [PYTHON, "-m", "experiments.bench.run", "--quick", "--out", str(out)]
+    proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=240)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    text = out.read_text()
+    assert proc.stdout.strip() == text.strip()  # printed and written
+    return text, json.loads(out.with_suffix(".json").read_text())
+
+
+@pytest.mark.slow
+def test_quick_bench_writes_every_section(quick_report: tuple[str, dict]) -> None:
+    from experiments.bench.run import SECTIONS
+
+    text, raw = quick_report
+    for title in SECTIONS:
+        assert title in text, title
+    assert "Quick smoke mode" in text
+    assert "CPU:" in text and "torch " in text
+    assert "steps/s" in text
+    assert "Overhead of TensorBoard logging" in text
+    assert "645 bytes" in text  # 2 * 79 * 4 + 8 + 4 + 1 for the default ptz observation
+    batched = raw["batched"]
+    assert batched["available"] or "not available" in text
+    assert raw["profile"]["parts"]["learning step"] > 0
+    assert raw["env"]["raw_sps"] > 0
+
+
+@pytest.mark.slow
+def test_quick_bench_compares_with_sb3(quick_report: tuple[str, dict]) -> None:
+    pytest.importorskip("stable_baselines3")
+    text, raw = quick_report
+    assert "Stable-Baselines3 DQN |" in text
+    assert "ratio ours / SB3" in text
+    sb3 = raw["throughput"]["runs"]["sb3"][0]
+    assert sb3["env_steps"] == 600
+    assert sb3["n_updates"] == (600 - 200) // 5  # the same learning steps as ours
+    assert sb3["optimizer"] == "RMSprop"
+
+
+def test_sb3_kwargs_match_table1() -> None:
+    from experiments.bench.sb3_worker import sb3_kwargs
+
+    kw = sb3_kwargs(0)
+    assert kw["target_update_interval"] == 1000  # 200 learning steps x 5 env steps
+    assert kw["exploration_initial_eps"] == kw["exploration_final_eps"] == 0.1
+    assert (kw["learning_rate"], kw["gamma"], kw["batch_size"], kw["buffer_size"]) == (0.01, 0.9, 32, 20000)
+    assert Path(ROOT / "experiments" / "bench" / "run.py").exists()
