@@ -89,6 +89,8 @@ class PatrolRingEnv(gym.Env[np.ndarray, np.int64]):
         self._near_scale = np.array([max(h - 1, 1), max(w - 1, 1)], dtype=np.float32) / (view_size // 2 + 1)
         obs_dim = 2 + (3 * view_size * view_size + 2 if observation == "ptz" else 0)
         self.obs_dim, self.n_actions = obs_dim, len(self.moves)
+        # The map's own obstacles never change: pad them once (outside the grid reads as an obstacle).
+        self._pad_walls = np.pad(self.pmap.grid, view_size // 2, constant_values=1).astype(np.float32)
         self.observation_space = gym.spaces.Box(-1.0, 1.0, shape=(obs_dim,), dtype=np.float32)
         self.action_space = gym.spaces.Discrete(self.n_actions)
         self._restart_patrol()
@@ -139,10 +141,8 @@ class PatrolRingEnv(gym.Env[np.ndarray, np.int64]):
 
     def _refresh_grid(self) -> None:
         """Recompute what depends on the grid; runs only when a cell is blocked."""
-        r = self.view_size // 2
         self._bonus = bonus_mask(self._grid)
-        self._pad_walls = np.pad(self.pmap.grid, r, constant_values=1).astype(np.float32)
-        self._pad_blocked = np.pad(self._blocked, r, constant_values=0).astype(np.float32)
+        self._pad_blocked = np.pad(self._blocked, self.view_size // 2, constant_values=0).astype(np.float32)
 
     def _advance_segment(self) -> None:
         """Section 3.2: the reached target becomes the start; block the route cell just behind it."""
