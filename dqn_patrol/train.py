@@ -378,18 +378,25 @@ def main(dcfg: DictConfig) -> None:
 
     try:
         cfg: Config = OmegaConf.to_object(dcfg)  # type: ignore[assignment]
-        metrics = train(cfg, Path(HydraConfig.get().runtime.output_dir))
+        run_dir = Path(HydraConfig.get().runtime.output_dir)
+        if cfg.train.num_seeds > 1:
+            from dqn_patrol.batched import train_batched  # deferred: batched.py imports this module
+
+            runs = train_batched(cfg, run_dir)  # one run dir per seed: run_dir/seed{s}
+        else:
+            runs = [train(cfg, run_dir)]
     except USER_ERRORS as err:
         print(f"error: {err}", file=sys.stderr)
         if HydraConfig.get().mode == RunMode.MULTIRUN:
             raise  # Hydra marks this job failed and runs the others; SystemExit would end the whole sweep
         sys.exit(2)
-    done = "completed" if metrics["eval_loop_completed"] else "did NOT complete"
-    print(
-        f"{metrics['variant']} seed {metrics['seed']}: greedy patrol {done} the loop; "
-        f"{metrics['total_training_steps']} learning steps, {metrics['env_steps']} env steps, "
-        f"{metrics['operation_time_s']:.1f} s, final loss {metrics['final_loss']}"
-    )
+    for metrics in runs:
+        done = "completed" if metrics["eval_loop_completed"] else "did NOT complete"
+        print(
+            f"{metrics['variant']} seed {metrics['seed']}: greedy patrol {done} the loop; "
+            f"{metrics['total_training_steps']} learning steps, {metrics['env_steps']} env steps, "
+            f"{metrics['operation_time_s']:.1f} s, final loss {metrics['final_loss']}"
+        )
 
 
 def precheck(argv: list[str]) -> None:
