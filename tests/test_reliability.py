@@ -193,3 +193,21 @@ def test_run_killed_before_any_checkpoint_restarts_and_says_so(tmp_path):
     np.testing.assert_array_equal(second[1], first[1])
     steps = tb_steps(run)
     assert len(steps) == len(set(steps))  # the first attempt's curves are purged, not duplicated
+
+
+@pytest.mark.parametrize(("lrs", "good", "bad"), [("0.01,-1", "0", "1"), ("-1,0.01", "1", "0")])
+def test_one_failing_job_of_a_multirun_does_not_lose_the_others(tmp_path, lrs, good, bad):
+    sweep = tmp_path / "sweep"
+    proc = train_cli(
+        "-m",
+        f"agent.lr={lrs}",
+        "train.max_env_steps=300",
+        "train.stop_on_loop=false",
+        "train.progress=false",
+        f"hydra.sweep.dir={sweep}",
+        "hydra.sweep.subdir=${hydra.job.num}",
+    )
+    assert proc.returncode != 0  # the sweep reports its failure...
+    assert "agent.lr=-1.0: must be a positive number" in proc.stderr
+    assert (sweep / good / "metrics.json").is_file()  # ...and the good job's results are there
+    assert not (sweep / bad / "metrics.json").exists()
