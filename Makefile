@@ -5,6 +5,7 @@ ARGS    ?=
 
 SEEDS    ?= 10
 LAUNCHER ?= joblib
+BATCHED  ?= 0
 
 .PHONY: install train test lint tensorboard table2 bench clean
 
@@ -32,7 +33,7 @@ lint: install
 
 # Table 2 of the paper: 4 variants x SEEDS seeds + the env.segments=1 ablation, aggregated into experiments/table2/.
 table2: install
-	SEEDS=$(SEEDS) LAUNCHER=$(LAUNCHER) PYTHON=$(PY) bash experiments/table2.sh
+	SEEDS=$(SEEDS) LAUNCHER=$(LAUNCHER) BATCHED=$(BATCHED) PYTHON=$(PY) bash experiments/table2.sh
 
 # Speed against Stable-Baselines3 (a bench-only dependency), env ceiling, profile: experiments/bench/results.md.
 bench: install

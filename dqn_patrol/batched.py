@@ -5,7 +5,9 @@ optimizer state and random streams, initialised exactly as :class:`dqn_patrol.tr
 run. What is shared is only the *arithmetic*: the K Eval_nets are stacked tensors (layer weights of shape
 (K, in, out)) evaluated with one ``torch.baddbmm`` per layer, the K replay memories are one array per field,
 and one optimizer steps all K agents at once. Nothing one agent computes reads another agent's numbers; agent
-k's losses, metrics and weights come out bit for bit those of its single run on our CPU (tests/test_batched.py).
+k's losses, metrics and weights come out bit for bit those of its single run in tests/test_batched.py and in 48 of
+the 50 Table 2 runs; two long mu = 0.5 runs in a batch of 10 parted from their single runs after ~8,000 learning
+steps (floating-point rounding, not yet traced).
 
 Each seed is written as a run of its own into ``run_dir / f"seed{seed}"``: ``metrics.json`` (the keys of
 ``Trainer.metrics()``), ``losses.npy``, TensorBoard events under ``tb/`` (the single run's tags) and a

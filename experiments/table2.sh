@@ -13,6 +13,9 @@
 #   OUT [experiments/table2]       aggregation output dir
 #   MAX_ENV_STEPS [60000]          env-step budget of a Table 2 run (mu = 0.5 rarely stops on its own)
 #   ABLATION_MAX_ENV_STEPS [30000] env-step budget of an env.segments=1 run
+#   BATCHED [0]                    1: each variant's seeds train in lockstep in one process (train.num_seeds):
+#                                  several times the throughput, but a seed's operation_time_s is then the wall
+#                                  time of its batch up to its stop, not comparable with the paper's
 #   PYTHON [.venv/bin/python]
 #
 # The aggregation always runs, even when the sweep failed (a failing job stops Hydra before on_multirun_end, so
@@ -28,13 +31,17 @@ OUT="${OUT:-experiments/table2}"
 MAX_ENV_STEPS="${MAX_ENV_STEPS:-60000}"
 ABLATION_MAX_ENV_STEPS="${ABLATION_MAX_ENV_STEPS:-30000}"
 PYTHON="${PYTHON:-.venv/bin/python}"
+BATCHED="${BATCHED:-0}"
 
 if ! [[ "$SEEDS" =~ ^[1-9][0-9]*$ ]]; then
     echo "error: SEEDS=$SEEDS: must be a positive integer" >&2
     exit 2
 fi
-seeds="$(seq -s, 0 $((SEEDS - 1)))"
-common=("seed=$seeds" "hydra/launcher=$LAUNCHER" train.progress=false)
+if [[ "$BATCHED" == 1 ]]; then
+    common=(seed=0 "train.num_seeds=$SEEDS" "hydra/launcher=$LAUNCHER" train.progress=false)
+else
+    common=("seed=$(seq -s, 0 $((SEEDS - 1)))" "hydra/launcher=$LAUNCHER" train.progress=false)
+fi
 
 status=0
 keep_going() {  # run a command; remember the first failure instead of stopping the script
