@@ -135,6 +135,10 @@ def validate(cfg: Config) -> None:
     sw = cfg.variant.mu_switch_step
     _check(sw is None or sw >= 0, "variant.mu_switch_step", sw, "must be >= 0 or null")
     _check(cfg.device == "cpu" or cfg.device.startswith("cuda"), "device", cfg.device, "allowed cpu, cuda, cuda:N")
+    if cfg.device.startswith("cuda"):
+        import torch
+
+        _check(torch.cuda.is_available(), "device", cfg.device, "CUDA is not available here; use device=cpu")
     e = cfg.env
     _check(
         e.map in BUILTIN_MAPS or Path(e.map).is_file(),

@@ -50,6 +50,7 @@ def assert_one_line_error(proc: subprocess.CompletedProcess[str], *needles: str)
         ("agent.nonexistent=1", "agent.nonexistent"),
         ("env.segments=0", "env.segments"),
         ("env.map=no/such/map.txt", "no/such/map.txt"),
+        ("device=tpu", "device=tpu"),
     ],
 )
 def test_bad_values_get_a_one_line_error_and_no_result(tmp_path, override, needle):
