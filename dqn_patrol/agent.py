@@ -15,6 +15,7 @@ import torch
 from torch import nn
 
 from dqn_patrol.networks import QNetwork, numpy_forward
+from dqn_patrol.optim import rmsprop_step, rmsprop_step_applies
 from dqn_patrol.replay import Batch
 
 OPTIMIZERS = ("sgd", "rmsprop", "adam")
@@ -63,9 +64,10 @@ class DQNAgent:
         if optimizer == "sgd":  # eq. (6): plain stochastic gradient descent
             self.optimizer = torch.optim.SGD(params, lr=lr)
         elif optimizer == "rmsprop":  # the tutorial code's choice (TF defaults: decay 0.9)
-            self.optimizer = torch.optim.RMSprop(params, lr=lr, alpha=0.9, foreach=True)
+            self.optimizer = torch.optim.RMSprop(params, lr=lr, alpha=0.9)
         else:
             self.optimizer = torch.optim.Adam(params, lr=lr)
+        self.fast_rmsprop = rmsprop_step_applies(self.optimizer)  # the same update, minus a slow sqrt path
         self.learn_steps = 0
         # On the CPU, act through numpy views of Eval_net's weights (same maths, a fraction of the overhead).
         self._np_layers = self.eval_net.numpy_layers() if self.device.type == "cpu" else None
@@ -105,7 +107,10 @@ class DQNAgent:
 
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
-        self.optimizer.step()  # eq. (6): a gradient descent step on L(theta)
+        if self.fast_rmsprop:
+            rmsprop_step(self.optimizer)  # eq. (6): a gradient descent step on L(theta), RMSProp-scaled
+        else:
+            self.optimizer.step()  # eq. (6)
         self.learn_steps += 1
         return float(loss.item())
 

@@ -49,12 +49,12 @@ from dqn_patrol.config import Config, validate
 from dqn_patrol.env import PatrolRingEnv
 from dqn_patrol.maps import Cell
 from dqn_patrol.networks import QNetwork, numpy_forward
+from dqn_patrol.optim import rmsprop_step, rmsprop_step_applies
 from dqn_patrol.replay import Batch
 from dqn_patrol.schedule import mu_at
 from dqn_patrol.train import CHECKPOINT, METRICS, Trainer, TrainingError
 
 DIVERGED = "loss_not_finite"  # a stop reason that writes no results and fails the batch at its end
-FLOAT32_TINY = float(torch.finfo(torch.float32).tiny)  # the smallest normal float32
 
 # Elementwise optimizers only: their step on one entry of a parameter reads only that entry, its gradient
 # and its own state, which is what keeps the agents of one stacked parameter independent (see BatchedDQN).
@@ -213,42 +213,6 @@ class BatchedDQN:
         state = list(self.eval_net_state(row).values())  # W1, b1, W2, b2, ... as in QNetwork
         layers = [(w.numpy(), b.numpy()) for w, b in zip(state[0::2], state[1::2], strict=True)]
         return lambda obs: int(np.argmax(numpy_forward(layers, obs)))
-
-
-def rmsprop_step_applies(optimizer: torch.optim.Optimizer) -> bool:
-    """Whether :func:`rmsprop_step` computes exactly what ``optimizer.step()`` would."""
-    if not isinstance(optimizer, torch.optim.RMSprop):
-        return False
-    d = optimizer.defaults
-    plain = not (d["momentum"] or d["centered"] or d["weight_decay"] or d["maximize"] or d["differentiable"])
-    eps = torch.tensor(d["eps"], dtype=torch.float32)
-    return plain and not d["capturable"] and bool(eps + FLOAT32_TINY**0.5 == eps)
-
-
-@torch.no_grad()
-def rmsprop_step(optimizer: torch.optim.Optimizer) -> None:
-    """``torch.optim.RMSprop.step()`` (no momentum, not centered, no weight decay), numerically the same, faster.
-
-    torch's ``sqrt`` takes a slow path for zeros and subnormals, and the square averages of a DQN hold many
-    (rows of Eval_net's first layer whose inputs are always 0, dead ReLUs): at K=32 it took about 1.8 ms of a
-    4 ms learning step. Clamping the square average to the smallest normal float first changes
-    ``sqrt(v) + eps`` by nothing (``sqrt(tiny) ~ 1e-19`` is far below half an ulp of ``eps``, which
-    :func:`rmsprop_step_applies` checks), so every parameter update is bit for bit torch's.
-    """
-    for group in optimizer.param_groups:
-        lr, alpha, eps = group["lr"], group["alpha"], group["eps"]
-        for p in group["params"]:
-            if p.grad is None:
-                continue
-            state = optimizer.state[p]
-            if not state:  # as RMSprop._init_group
-                state["step"] = torch.zeros((), dtype=torch.float32)
-                state["square_avg"] = torch.zeros_like(p, memory_format=torch.preserve_format)
-            state["step"] += 1
-            square_avg, grad = state["square_avg"], p.grad
-            square_avg.mul_(alpha).addcmul_(grad, grad, value=1 - alpha)
-            avg = square_avg.clamp_min(FLOAT32_TINY).sqrt_().add_(eps)
-            p.addcdiv_(grad, avg, value=-lr)
 
 
 def _per_agent(v: Any) -> bool:

@@ -16,7 +16,6 @@ from dqn_patrol.batched import (
     BatchedReplay,
     BatchedTrainer,
     memoise_observations,
-    rmsprop_step,
     stack_qnetworks,
     stacked_forward,
     train_batched,
@@ -108,30 +107,6 @@ def test_each_agent_steps_like_its_own_dqn_agent():
     for k, agent in enumerate(singles):
         for name, value in batched.eval_net_state(k).items():
             torch.testing.assert_close(value, agent.eval_net.state_dict()[name])
-
-
-def test_rmsprop_step_is_torch_rmsprop_bit_for_bit():
-    """The fast step agrees with torch.optim.RMSprop on zeros, subnormals and ordinary gradients."""
-    torch.manual_seed(0)
-    shapes = [(3, 7, 5), (3, 1, 5)]
-    ours = [torch.nn.Parameter(torch.randn(s)) for s in shapes]
-    theirs = {foreach: [torch.nn.Parameter(p.detach().clone()) for p in ours] for foreach in (False, True)}
-    opt_ours = torch.optim.RMSprop(ours, lr=0.01, alpha=0.9)
-    opt_theirs = [torch.optim.RMSprop(ps, lr=0.01, alpha=0.9, foreach=f) for f, ps in theirs.items()]
-    for step in range(40):
-        for i, p in enumerate(ours):
-            g = torch.randn(p.shape) * 10.0 ** -(step % 25)
-            g[:, :2] = 0.0  # entries whose square average stays exactly 0
-            g[:, -1] = 3e-20 if step < 3 else 0.0  # square averages of ~1e-40 (subnormal), decaying to 0
-            p.grad = g.clone()
-            for ps in theirs.values():
-                ps[i].grad = g.clone()
-        rmsprop_step(opt_ours)
-        for opt in opt_theirs:
-            opt.step()
-        for ps in theirs.values():
-            for p, q in zip(ours, ps, strict=True):
-                assert torch.equal(p, q)
 
 
 def test_replay_memories_are_kept_apart():
