@@ -26,7 +26,7 @@ from dqn_patrol.patrol import PatrolResult, greedy_patrol
 
 def load_policy(path: Path, device: str = "cpu") -> tuple[Config, PatrolRingEnv, DQNAgent]:
     """The config, a fresh env and the agent of a run directory or checkpoint file."""
-    from dqn_patrol.train import CHECKPOINT, make_env
+    from dqn_patrol.train import CHECKPOINT, make_agent, make_env
 
     ckpt = path / CHECKPOINT if path.is_dir() else path
     if not ckpt.is_file():
@@ -38,18 +38,7 @@ def load_policy(path: Path, device: str = "cpu") -> tuple[Config, PatrolRingEnv,
         raise CheckpointError(f"checkpoint {ckpt}: its config does not fit this version ({err})") from None
     cfg.device = device
     env = make_env(cfg)
-    agent = DQNAgent(
-        obs_dim=env.obs_dim,
-        n_actions=env.n_actions,
-        hidden=cfg.agent.hidden,
-        lr=cfg.agent.lr,
-        gamma=cfg.agent.gamma,
-        epsilon_greedy=1.0,
-        replace_target_iter=cfg.agent.replace_target_iter,
-        optimizer=cfg.agent.optimizer,
-        rng=np.random.default_rng(0),
-        device=device,
-    )
+    agent = make_agent(cfg, env, np.random.default_rng(0))  # only its greedy policy is used
     try:
         agent.eval_net.load_state_dict(state["agent"]["eval_net"])
     except (KeyError, RuntimeError) as err:  # e.g. a network of another shape, from an older version

@@ -38,6 +38,11 @@ CHECKPOINT_FORMAT = 1
 RESUME_FREE_KEYS = ("train.progress", "device")
 
 
+def empty_window() -> dict[str, float]:
+    """Sums over one TensorBoard logging window: loss and its count, episode returns, lengths and count."""
+    return {"loss": 0.0, "n": 0, "ret": 0.0, "len": 0, "eps": 0}
+
+
 @dataclass
 class Progress:
     """Counters and records of a run: all of it goes into the checkpoint."""
@@ -55,7 +60,7 @@ class Progress:
     elapsed_s: float = 0.0  # wall seconds of training over every resumption
     stop_reason: str = ""
     losses: list[float] = field(default_factory=list)
-    window: dict[str, float] = field(default_factory=lambda: {"loss": 0.0, "n": 0, "ret": 0.0, "len": 0, "eps": 0})
+    window: dict[str, float] = field(default_factory=empty_window)
 
 
 def make_env(cfg: Config) -> PatrolRingEnv:
@@ -70,6 +75,23 @@ def make_env(cfg: Config) -> PatrolRingEnv:
         max_episode_steps=e.max_episode_steps,
         map_seed=e.map_seed,
         obstacles=e.obstacles,
+    )
+
+
+def make_agent(cfg: Config, env: PatrolRingEnv, rng: np.random.Generator) -> DQNAgent:
+    """The DQN agent of ``cfg`` for ``env``'s observation and action spaces, exploring with ``rng``."""
+    a = cfg.agent
+    return DQNAgent(
+        obs_dim=env.obs_dim,
+        n_actions=env.n_actions,
+        hidden=a.hidden,
+        lr=a.lr,
+        gamma=a.gamma,
+        epsilon_greedy=a.epsilon_greedy,
+        replace_target_iter=a.replace_target_iter,
+        optimizer=a.optimizer,
+        rng=rng,
+        device=cfg.device,
     )
 
 
@@ -108,22 +130,9 @@ class Trainer:
         torch.manual_seed(cfg.seed)  # Eval_net's random initial weights (Algorithm 1, line 2)
         self.env = make_env(cfg)
         self.eval_env = make_env(cfg)  # greedy patrols run here, never disturbing the training curriculum
-        obs_dim = self.env.obs_dim
         replay_rng, explore_rng = seeded_generators(cfg.seed)
-        a = cfg.agent
-        self.memory = ReplayMemory(a.memory_size, obs_dim, replay_rng)  # D with capacity N
-        self.agent = DQNAgent(
-            obs_dim=obs_dim,
-            n_actions=self.env.n_actions,
-            hidden=a.hidden,
-            lr=a.lr,
-            gamma=a.gamma,
-            epsilon_greedy=a.epsilon_greedy,
-            replace_target_iter=a.replace_target_iter,
-            optimizer=a.optimizer,
-            rng=explore_rng,
-            device=cfg.device,
-        )
+        self.memory = ReplayMemory(cfg.agent.memory_size, self.env.obs_dim, replay_rng)  # D with capacity N
+        self.agent = make_agent(cfg, self.env, explore_rng)
         self.progress = Progress()
         self.env.mu = self.current_mu()
 
@@ -289,7 +298,7 @@ class Trainer:
         writer.add_scalar("train/mu", self.env.mu, step)
         writer.add_scalar("train/segment", self.env.segment, step)
         writer.add_scalar("train/episode", self.progress.episode, step)
-        self.progress.window = {"loss": 0.0, "n": 0, "ret": 0.0, "len": 0, "eps": 0}
+        self.progress.window = empty_window()
 
     def _progress_bar(self) -> Any:
         if not self.cfg.train.progress:
