@@ -14,24 +14,27 @@ import numpy as np
 import torch
 from torch import nn
 
-from dqn_patrol.networks import QNetwork, numpy_forward
-from dqn_patrol.optim import rmsprop_step, rmsprop_step_applies
+from dqn_patrol.backprop import Layer
+from dqn_patrol.learner import StackedLearner
+from dqn_patrol.networks import QNetwork
+from dqn_patrol.optim import OPTIMIZERS, make_optimizer
 from dqn_patrol.replay import Batch
-
-OPTIMIZERS = ("sgd", "rmsprop", "adam")
 
 
 def td_target(rewards: torch.Tensor, next_q: torch.Tensor, terminated: torch.Tensor, gamma: float) -> torch.Tensor:
-    """Eq. (4) with Algorithm 1's terminal case: y = r for a terminal s', else r + gamma * max_a' Q'(s', a').
-
-    ``next_q`` is Target_net's (B, A) output for s'. Only a real terminal stops bootstrapping: a truncated
-    episode (the step cap) is stored with ``terminated = False``.
-    """
+    """Eq. (4) in torch, for the autograd path (:func:`dqn_patrol.backprop.td_target` is the numpy one)."""
     return rewards + gamma * (~terminated).to(rewards.dtype) * next_q.max(dim=1).values
 
 
 class DQNAgent:
-    """Eval_net, Target_net, the optimizer and the exploration generator of one agent."""
+    """Eval_net, Target_net, the optimizer and the exploration generator of one agent.
+
+    Two paths compute the same update. On the CPU, :class:`dqn_patrol.learner.StackedLearner` (K = 1) does it in
+    numpy with the gradient written out by hand, and Eval_net's and Target_net's torch parameters are views of
+    its buffers, so ``eval_net`` is always the network being trained. On CUDA (or with ``autograd=True``, for
+    checking the hand-written gradient) ``torch.autograd`` and ``torch.optim`` do it. Both keep their state in
+    the same ``state_dict()`` format.
+    """
 
     def __init__(
         self,
@@ -46,6 +49,7 @@ class DQNAgent:
         optimizer: str,
         rng: np.random.Generator,
         device: str | torch.device = "cpu",
+        autograd: bool = False,
     ) -> None:
         if optimizer not in OPTIMIZERS:
             raise ValueError(f"agent.optimizer={optimizer!r}: allowed {', '.join(OPTIMIZERS)}")
@@ -59,27 +63,30 @@ class DQNAgent:
         self.target_net = QNetwork(obs_dim, n_actions, hidden).to(self.device)
         self.target_net.load_state_dict(self.eval_net.state_dict())
         self.target_net.requires_grad_(False)
-        params = self.eval_net.parameters()
-        self.optimizer: torch.optim.Optimizer
-        if optimizer == "sgd":  # eq. (6): plain stochastic gradient descent
-            self.optimizer = torch.optim.SGD(params, lr=lr)
-        elif optimizer == "rmsprop":  # the tutorial code's choice (TF defaults: decay 0.9)
-            self.optimizer = torch.optim.RMSprop(params, lr=lr, alpha=0.9)
-        else:
-            self.optimizer = torch.optim.Adam(params, lr=lr)
-        self.fast_rmsprop = rmsprop_step_applies(self.optimizer)  # the same update, minus a slow sqrt path
-        self.learn_steps = 0
-        # On the CPU, act through numpy views of Eval_net's weights (same maths, a fraction of the overhead).
-        self._np_layers = self.eval_net.numpy_layers() if self.device.type == "cpu" else None
+        self.learner: StackedLearner | None = None
+        self.optimizer: torch.optim.Optimizer | None = None
+        if self.device.type == "cpu" and not autograd:
+            self.learner = StackedLearner(
+                [self.eval_net], optimizer=optimizer, lr=lr, gamma=gamma, replace_target_iter=replace_target_iter
+            )
+            share_memory(self.eval_net, self.learner.eval_layers)
+            share_memory(self.target_net, self.learner.target_layers)
+        else:  # torch.optim's SGD (eq. (6)), RMSprop (alpha 0.9, the tutorial code's) or Adam
+            self.optimizer = make_optimizer(optimizer, lr, 0).torch_optimizer(list(self.eval_net.parameters()))
+        self._learn_steps = 0
+
+    @property
+    def learn_steps(self) -> int:
+        return self.learner.learn_steps if self.learner is not None else self._learn_steps
 
     # ---------------------------------------------------------------------------------------- acting
 
-    @torch.no_grad()
     def greedy(self, obs: np.ndarray) -> int:
         """a = argmax_a Q(s, a; theta) (Algorithm 1, "select optimal action")."""
-        if self._np_layers is not None:
-            return int(np.argmax(numpy_forward(self._np_layers, obs)))
-        q = self.eval_net(torch.from_numpy(obs).to(self.device).unsqueeze(0))
+        if self.learner is not None:
+            return int(self.learner.greedy(obs[None])[0])
+        with torch.no_grad():
+            q = self.eval_net(torch.from_numpy(obs).to(self.device).unsqueeze(0))
         return int(q.argmax(dim=1).item())
 
     def act(self, obs: np.ndarray) -> int:
@@ -92,45 +99,70 @@ class DQNAgent:
 
     def learn(self, batch: Batch) -> float:
         """One gradient step of Algorithm 1 on a minibatch; returns the loss L(theta) of eq. (5)."""
-        if self.learn_steps % self.replace_target_iter == 0:
+        if self.learner is not None:
+            return float(self.learner.learn(*(x[None] for x in batch))[0])  # the same update, by hand (K = 1)
+        assert self.optimizer is not None
+        if self._learn_steps % self.replace_target_iter == 0:
             self.sync_target()  # Target_net <- Eval_net every replace_target_iter learning steps (Figure 2)
-        obs = torch.from_numpy(batch.obs).to(self.device)
-        actions = torch.from_numpy(batch.actions).to(self.device)
-        rewards = torch.from_numpy(batch.rewards).to(self.device)
-        next_obs = torch.from_numpy(batch.next_obs).to(self.device)
-        terminated = torch.from_numpy(batch.terminated).to(self.device)
-
+        obs, actions, rewards, next_obs, terminated = (torch.from_numpy(x).to(self.device) for x in batch)
         with torch.no_grad():
             y = td_target(rewards, self.target_net(next_obs), terminated, self.gamma)  # eq. (4)
         q = self.eval_net(obs).gather(1, actions.unsqueeze(1)).squeeze(1)  # Q(s_j, a_j; theta)
         loss = nn.functional.mse_loss(q, y)  # eq. (5): E[(y - Q(s, a; theta))^2]
-
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
-        if self.fast_rmsprop:
-            rmsprop_step(self.optimizer)  # eq. (6): a gradient descent step on L(theta), RMSProp-scaled
-        else:
-            self.optimizer.step()  # eq. (6)
-        self.learn_steps += 1
+        self.optimizer.step()  # eq. (6)
+        self._learn_steps += 1
         return float(loss.item())
 
     def sync_target(self) -> None:
-        self.target_net.load_state_dict(self.eval_net.state_dict())
+        if self.learner is not None:
+            self.learner.sync_target()
+        else:
+            self.target_net.load_state_dict(self.eval_net.state_dict())
 
     # ---------------------------------------------------------------------------------- checkpointing
 
     def state_dict(self) -> dict[str, Any]:
+        if self.learner is not None:
+            optimizer = self.learner.optimizer_state(0, list(self.eval_net.parameters()))
+        else:
+            assert self.optimizer is not None
+            optimizer = self.optimizer.state_dict()
         return {
-            "eval_net": self.eval_net.state_dict(),
-            "target_net": self.target_net.state_dict(),
-            "optimizer": self.optimizer.state_dict(),
+            "eval_net": _copy(self.eval_net.state_dict()),
+            "target_net": _copy(self.target_net.state_dict()),
+            "optimizer": optimizer,
             "rng": self.rng.bit_generator.state,
             "learn_steps": self.learn_steps,
         }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
-        self.eval_net.load_state_dict(state["eval_net"])
+        self.eval_net.load_state_dict(state["eval_net"])  # in place: on the CPU, into the learner's buffers
         self.target_net.load_state_dict(state["target_net"])
-        self.optimizer.load_state_dict(state["optimizer"])
         self.rng.bit_generator.state = state["rng"]
-        self.learn_steps = int(state["learn_steps"])
+        if self.learner is not None:
+            self.learner.load_optimizer_state(0, state["optimizer"])
+            self.learner.learn_steps = int(state["learn_steps"])
+        else:
+            assert self.optimizer is not None
+            self.optimizer.load_state_dict(state["optimizer"])
+            self._learn_steps = int(state["learn_steps"])
+
+
+def share_memory(net: QNetwork, layers: list[Layer]) -> None:
+    """Make ``net``'s parameters views of a K = 1 stack's (W (1, in, out), b (1, 1, out)) numpy buffers.
+
+    nn.Linear holds W as (out, in): its weight becomes the transposed view, so reads, in-place writes and
+    ``load_state_dict`` go straight to (and come straight from) the buffers the learner steps.
+    """
+    linears = [m for m in net.net if isinstance(m, nn.Linear)]
+    with torch.no_grad():
+        for linear, (w, b) in zip(linears, layers, strict=True):
+            linear.weight.data = torch.from_numpy(w[0]).t()
+            linear.bias.data = torch.from_numpy(b[0, 0])
+
+
+def _copy(state: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+    """A state_dict of contiguous copies (not views of the learner's buffers, which go on changing)."""
+    return {k: v.detach().clone(memory_format=torch.contiguous_format) for k, v in state.items()}

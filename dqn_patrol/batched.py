@@ -2,12 +2,11 @@
 
 Agent k is the single run with seed ``cfg.seed + k``: its own env, replay memory D, Eval_net, Target_net,
 optimizer state and random streams, initialised exactly as :class:`dqn_patrol.train.Trainer` initialises that
-run. What is shared is only the *arithmetic*: the K Eval_nets are stacked tensors (layer weights of shape
-(K, in, out)) evaluated with one ``torch.baddbmm`` per layer, the K replay memories are one array per field,
-and one optimizer steps all K agents at once. Nothing one agent computes reads another agent's numbers; agent
-k's losses, metrics and weights come out bit for bit those of its single run in tests/test_batched.py and in 48 of
-the 50 Table 2 runs; two long mu = 0.5 runs in a batch of 10 parted from their single runs after ~8,000 learning
-steps (floating-point rounding, not yet traced).
+run. What is shared is only the *arithmetic*: the K networks are one :class:`dqn_patrol.learner.StackedLearner`
+(the single run's learner is the same class with K = 1), the K replay memories are one array per field, and
+one optimizer step updates all K agents' flat buffer at once. Nothing one agent computes reads another agent's
+numbers, so agent k's losses, metrics and weights are those of its single run (tests/test_batched.py checks
+them bit for bit).
 
 Each seed is written as a run of its own into ``run_dir / f"seed{seed}"``: ``metrics.json`` (the keys of
 ``Trainer.metrics()``), ``losses.npy``, TensorBoard events under ``tb/`` (the single run's tags) and a
@@ -40,188 +39,19 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import torch
-from torch import nn
 
-from dqn_patrol.agent import DQNAgent, td_target
+from dqn_patrol.agent import DQNAgent
 from dqn_patrol.checkpoint import CheckpointError
 from dqn_patrol.config import Config, validate
 from dqn_patrol.env import PatrolRingEnv
+from dqn_patrol.learner import StackedLearner, greedy_actions
 from dqn_patrol.maps import Cell
-from dqn_patrol.networks import QNetwork, numpy_forward
-from dqn_patrol.optim import rmsprop_step, rmsprop_step_applies
 from dqn_patrol.replay import Batch
 from dqn_patrol.schedule import mu_at
 from dqn_patrol.train import CHECKPOINT, METRICS, Trainer, TrainingError
+from dqn_patrol.vector_env import PatrolRingVectorEnv
 
 DIVERGED = "loss_not_finite"  # a stop reason that writes no results and fails the batch at its end
-
-# Elementwise optimizers only: their step on one entry of a parameter reads only that entry, its gradient
-# and its own state, which is what keeps the agents of one stacked parameter independent (see BatchedDQN).
-ELEMENTWISE_OPTIMIZERS = (torch.optim.SGD, torch.optim.RMSprop, torch.optim.Adam)
-
-
-# ------------------------------------------------------------------------------------------- networks
-
-
-def stack_param(single: torch.Tensor) -> torch.Tensor:
-    """One agent's nn.Linear tensor in the stacked layout: weight (out, in) -> (in, out), bias (out,) -> (1, out)."""
-    return single.t() if single.dim() == 2 else single.unsqueeze(0)
-
-
-def unstack_param(stacked: torch.Tensor, shape: torch.Size) -> torch.Tensor:
-    """Inverse of :func:`stack_param` for one agent's slice, back to the nn.Linear tensor of ``shape``."""
-    return stacked.t().contiguous() if len(shape) == 2 else stacked.reshape(shape).clone()
-
-
-def stacked_forward(params: Sequence[torch.Tensor], x: torch.Tensor) -> torch.Tensor:
-    """K QNetworks at once: ``x`` (K, M, obs_dim) -> Q (K, M, n_actions); ``params`` = [W1, b1, W2, b2, ...]."""
-    last = len(params) - 2
-    for i in range(0, len(params), 2):
-        x = torch.baddbmm(params[i + 1], x, params[i])  # b + x @ W for every agent in one call
-        if i < last:
-            x = x.relu()
-    return x
-
-
-def stack_qnetworks(nets: Sequence[QNetwork]) -> list[torch.Tensor]:
-    """The parameters of K QNetworks (same shapes) stacked along a new leading agent axis."""
-    for net in nets:
-        for module in net.net:
-            if not isinstance(module, nn.Linear | nn.ReLU):
-                raise TypeError(f"batched training stacks Linear/ReLU QNetworks only, found {module}")
-    per_net = [[stack_param(p.detach()) for p in net.parameters()] for net in nets]
-    return [torch.stack(group).contiguous() for group in zip(*per_net, strict=True)]
-
-
-# ----------------------------------------------------------------------------------------- learning
-
-
-class BatchedDQN:
-    """The Eval_nets, Target_nets and the one optimizer of K agents; ``learn`` is Algorithm 1's update for all.
-
-    Independence of the agents under one optimizer. The loss stepped is ``sum_k L_k`` where ``L_k`` is agent
-    k's own eq. (5), the mean squared TD error over *its* minibatch. ``L_j`` does not depend on agent k's
-    parameters for ``j != k``, so the gradient of the sum with respect to agent k's slice of every stacked
-    parameter is exactly ``dL_k / d theta_k``. SGD, RMSprop and Adam update each entry of a tensor from that
-    entry's gradient and that entry's own state (square averages, moments) only, with the same scalar step
-    count, so agent k's slice takes exactly the step its single run's optimizer would take. (A mean over
-    agents would scale each agent's gradient by 1/K; a non-elementwise optimizer or a global gradient-norm
-    clip would couple them: neither is allowed here.)
-    """
-
-    def __init__(
-        self, agents: Sequence[DQNAgent], *, gamma: float, replace_target_iter: int, device: torch.device
-    ) -> None:
-        template = agents[0].optimizer
-        if not isinstance(template, ELEMENTWISE_OPTIMIZERS):
-            raise TypeError(f"batched training needs an elementwise optimizer, not {type(template).__name__}")
-        self.gamma = gamma
-        self.replace_target_iter = replace_target_iter
-        self.device = device
-        named = list(agents[0].eval_net.named_parameters())
-        self.param_names = [name for name, _ in named]
-        self.param_shapes = [p.shape for _, p in named]
-        self.optimizer_class, self.optimizer_defaults = type(template), template.defaults  # DQNAgent's own
-        self.params = [nn.Parameter(t.to(device)) for t in stack_qnetworks([a.eval_net for a in agents])]
-        self.target = [p.detach().clone() for p in self.params]  # Target_net <- Eval_net, as in DQNAgent
-        self.optimizer = self._make_optimizer()
-        self.fast_rmsprop = rmsprop_step_applies(self.optimizer)
-        self.learn_steps = 0
-
-    def _make_optimizer(self) -> torch.optim.Optimizer:
-        """The optimizer class and hyperparameters of DQNAgent (RMSprop(lr, alpha=0.9) by default)."""
-        return self.optimizer_class(self.params, **self.optimizer_defaults)
-
-    @torch.no_grad()
-    def greedy_actions(self, obs: np.ndarray) -> list[int]:
-        """argmax_a Q(s, a; theta_k) for each agent's own observation, ``obs`` (K, obs_dim): one forward pass.
-
-        DQNAgent.greedy computes the same Q values through numpy; the two may differ in the last bit, which
-        could flip an argmax only between two actions tied to that bit (never seen in our checks).
-        """
-        q = stacked_forward(self.params, torch.from_numpy(obs).to(self.device).unsqueeze(1))
-        return q.squeeze(1).argmax(dim=1).tolist()
-
-    def learn(self, batch: Batch) -> np.ndarray:
-        """One gradient step of Algorithm 1 for every agent on its own minibatch; returns each agent's loss."""
-        if self.learn_steps % self.replace_target_iter == 0:
-            self.sync_target()  # Target_net <- Eval_net every replace_target_iter learning steps (Figure 2)
-        obs, next_obs = (torch.from_numpy(x).to(self.device) for x in (batch.obs, batch.next_obs))  # (K, B, D)
-        actions, rewards, terminated = (
-            torch.from_numpy(x).to(self.device) for x in (batch.actions, batch.rewards, batch.terminated)
-        )  # (K, B) each
-
-        with torch.no_grad():
-            next_q = stacked_forward(self.target, next_obs)  # (K, B, A)
-            y = td_target(rewards.flatten(), next_q.flatten(0, 1), terminated.flatten(), self.gamma)  # eq. (4)
-        q = stacked_forward(self.params, obs).gather(2, actions.unsqueeze(2)).squeeze(2)  # Q(s_j, a_j; theta_k)
-        losses = nn.functional.mse_loss(q, y.view_as(q), reduction="none").mean(dim=1)  # eq. (5) per agent
-
-        self.optimizer.zero_grad(set_to_none=True)
-        losses.sum().backward()  # each agent's slice gets its own dL_k/dtheta_k (class docstring)
-        if self.fast_rmsprop:
-            rmsprop_step(self.optimizer)  # eq. (6) for every agent
-        else:
-            self.optimizer.step()
-        self.learn_steps += 1
-        return losses.detach().cpu().numpy()
-
-    def sync_target(self) -> None:
-        with torch.no_grad():
-            for t, p in zip(self.target, self.params, strict=True):
-                t.copy_(p)
-
-    def keep(self, rows: Sequence[int]) -> None:
-        """Drop every agent but ``rows`` (positions in the batch), with its optimizer state."""
-        index = torch.as_tensor(list(rows), dtype=torch.long, device=self.device)
-        old = self.optimizer.state_dict()
-        self.params = [nn.Parameter(p.detach()[index].clone()) for p in self.params]
-        self.target = [t[index].clone() for t in self.target]
-        self.optimizer = self._make_optimizer()
-        state = {i: {k: _take(v, index) for k, v in s.items()} for i, s in old["state"].items()}
-        self.optimizer.load_state_dict({"state": state, "param_groups": old["param_groups"]})
-
-    # ------------------------------------------------------------------- one agent, in DQNAgent's format
-
-    def eval_net_state(self, row: int) -> dict[str, torch.Tensor]:
-        """Agent ``row``'s Eval_net as a QNetwork state_dict."""
-        return self._net_state([p.detach() for p in self.params], row)
-
-    def target_net_state(self, row: int) -> dict[str, torch.Tensor]:
-        return self._net_state(self.target, row)
-
-    def _net_state(self, tensors: Sequence[torch.Tensor], row: int) -> dict[str, torch.Tensor]:
-        parts = zip(self.param_names, self.param_shapes, tensors, strict=True)
-        return {name: unstack_param(t[row], shape).cpu() for name, shape, t in parts}
-
-    def optimizer_state(self, row: int) -> dict[str, Any]:
-        """Agent ``row``'s optimizer state as its single run's optimizer ``state_dict()`` would hold it."""
-        sd = self.optimizer.state_dict()
-        state = {
-            i: {k: unstack_param(v[row], self.param_shapes[i]).cpu() if _per_agent(v) else v for k, v in s.items()}
-            for i, s in sd["state"].items()
-        }
-        return {"state": state, "param_groups": sd["param_groups"]}
-
-    def numpy_policy(self, row: int) -> Callable[[np.ndarray], int]:
-        """Agent ``row``'s greedy policy on one observation: DQNAgent.greedy's numpy forward on a copy of its weights.
-
-        Made once per greedy patrol (patrols run between learning steps), in the single run's layout, so the
-        patrol computes what the single run's patrol computes.
-        """
-        state = list(self.eval_net_state(row).values())  # W1, b1, W2, b2, ... as in QNetwork
-        layers = [(w.numpy(), b.numpy()) for w, b in zip(state[0::2], state[1::2], strict=True)]
-        return lambda obs: int(np.argmax(numpy_forward(layers, obs)))
-
-
-def _per_agent(v: Any) -> bool:
-    return isinstance(v, torch.Tensor) and v.dim() > 0
-
-
-def _take(v: Any, index: torch.Tensor) -> Any:
-    return v[index].clone() if _per_agent(v) else v
-
 
 # ------------------------------------------------------------------------------------------- replay
 
@@ -250,10 +80,10 @@ class BatchedReplay:
         self,
         agents: np.ndarray,
         obs: np.ndarray,
-        actions: list[int],
-        rewards: list[float],
+        actions: np.ndarray,
+        rewards: np.ndarray,
         next_obs: np.ndarray,
-        terminated: list[bool],
+        terminated: np.ndarray,
     ) -> None:
         """Store one transition (s_t, a_t, r_t, s_{t+1}) for each of ``agents`` (indices, in row order)."""
         i = self.pos
@@ -329,16 +159,21 @@ class SeedAgent:
 
     @property
     def greedy(self) -> Callable[[np.ndarray], int]:
-        """The greedy policy with the weights as they are now (read once per patrol by ``greedy_patrol``)."""
-        return self.batch.learner.numpy_policy(self.batch.row(self.index))
+        """The greedy policy on the weights as they are now (read once per patrol by ``greedy_patrol``).
+
+        The same K = 1 computation as ``DQNAgent.greedy`` on this agent's slice, so the patrol is the single
+        run's patrol.
+        """
+        layers = self.batch.learner.row_layers(self.batch.row(self.index))
+        return lambda obs: int(greedy_actions(layers, obs[None])[0])
 
     def state_dict(self) -> dict[str, Any]:
         """``DQNAgent.state_dict()`` for this agent, so the checkpoint loads like a single run's."""
         learner, row = self.batch.learner, self.batch.row(self.index)
         return {
-            "eval_net": learner.eval_net_state(row),
-            "target_net": learner.target_net_state(row),
-            "optimizer": learner.optimizer_state(row),
+            "eval_net": learner.net_state(row),
+            "target_net": learner.net_state(row, target=True),
+            "optimizer": learner.optimizer_state(row, list(self.original.eval_net.parameters())),
             "rng": self.original.rng.bit_generator.state,
             "learn_steps": self.learn_steps,
         }
@@ -347,7 +182,7 @@ class SeedAgent:
 class BatchedTrainer:
     """K runs of Algorithm 1 in lockstep; :meth:`run` trains them and returns each seed's metrics."""
 
-    def __init__(self, cfg: Config, run_dir: Path, *, memo_observations: bool = True) -> None:
+    def __init__(self, cfg: Config, run_dir: Path) -> None:
         validate(cfg)
         self.cfg, self.run_dir = cfg, run_dir
         seeds = [cfg.seed + k for k in range(cfg.train.num_seeds)]
@@ -366,14 +201,21 @@ class BatchedTrainer:
             Trainer(dataclasses.replace(cfg, seed=s), d) for s, d in zip(seeds, self.seed_dirs, strict=True)
         ]
         agents = [t.agent for t in self.trainers]
-        self.learner = BatchedDQN(
-            agents, gamma=cfg.agent.gamma, replace_target_iter=cfg.agent.replace_target_iter, device=agents[0].device
+        a = cfg.agent
+        self.learner = StackedLearner(
+            [agent.eval_net for agent in agents],
+            optimizer=a.optimizer,
+            lr=a.lr,
+            gamma=a.gamma,
+            replace_target_iter=a.replace_target_iter,
         )
         self.seed_agents = [SeedAgent(agent, self, k) for k, agent in enumerate(agents)]
         for t, seed_agent in zip(self.trainers, self.seed_agents, strict=True):
             t.agent = seed_agent  # type: ignore[assignment]  # the Trainer's agent, answered from the batch
-        if memo_observations:
-            memoise_observations([env for t in self.trainers for env in (t.env, t.eval_env)])
+        # The envs are stepped as one PatrolRingVectorEnv (built from the seeds' own envs when training starts);
+        # the greedy patrols run on each seed's own eval env, whose observations are looked up.
+        memoise_observations([t.eval_env for t in self.trainers])
+        self.envs: PatrolRingVectorEnv | None = None
         obs_dim = self.trainers[0].memory.obs.shape[1]  # the Trainer sized it from the env
         self.replay = BatchedReplay(len(seeds), cfg.agent.memory_size, obs_dim)
         self.active = list(range(len(seeds)))  # seed indices still training; batch row j holds active[j]
@@ -396,16 +238,10 @@ class BatchedTrainer:
             SummaryWriter(str(d / "tb"), purge_step=0 if (d / "tb").exists() else None) for d in self.seed_dirs
         ]
         bar = self._progress_bar()
-        # Subnormal floats (square averages decaying towards 0, tiny gradients) take a slow microcode path on
-        # x86, a third of a learning step at K=32; flushing them to zero left every loss bit-identical to the
-        # single runs in our checks (tests/test_batched.py). torch has no getter: we restore the default.
-        flushing = torch.set_flush_denormal(True)
         self.started = time.perf_counter()
         try:
             self._loop(bar)
         finally:
-            if flushing:
-                torch.set_flush_denormal(False)
             for w in self.writers:
                 w.close()
             if bar is not None:
@@ -422,14 +258,17 @@ class BatchedTrainer:
         if t.max_episodes <= 0:
             self._stop(dict.fromkeys(range(len(self.active)), "max_episodes"))
             return
-        obs = np.stack([self.trainers[k].env.reset()[0] for k in self.active])  # s_1 of every agent
         for k in self.active:
+            self.trainers[k].env.reset()  # s_1 of every agent, by its single run's own first reset
             self.trainers[k].progress.in_episode = True
-        env_steps, mu = 0, self.trainers[0].env.mu
+        envs = self.envs = PatrolRingVectorEnv([self.trainers[k].env for k in self.active])
+        obs = envs.observe()
+        returns = np.zeros(len(self.active))  # each agent's episode return and length so far
+        lengths = np.zeros(len(self.active), dtype=np.int64)
+        env_steps, mu = 0, envs.mu
         while self.active:
             # The agents still training, in batch-row order (rebuilt only when some stop).
             trainers = [self.trainers[k] for k in self.active]
-            envs = [tr.env for tr in trainers]
             progress = [tr.progress for tr in trainers]
             writers = [self.writers[k] for k in self.active]
             seed_agents = [self.seed_agents[k] for k in self.active]
@@ -442,58 +281,59 @@ class BatchedTrainer:
                     stops = dict.fromkeys(range(len(trainers)), "max_env_steps")
                     break
                 # ---- Algorithm 1, one step t, for every agent --------------------------------------------
-                greedy = self.learner.greedy_actions(obs)  # a = argmax_a Q(s_t, a; theta_k), one forward pass
-                next_obs, actions, rewards, terminated, ended = [], [], [], [], []
-                for j, (env, rng, p) in enumerate(zip(envs, explore_rngs, progress, strict=True)):
-                    action = greedy[j] if rng.random() < eps else int(rng.integers(n_actions))  # DQNAgent.act
-                    o, r, term, trunc, info = env.step(action)  # r_t, s_{t+1}
-                    next_obs.append(o)
-                    actions.append(action)
-                    rewards.append(r)
-                    terminated.append(term)
-                    p.env_steps += 1
-                    p.episode_return += r
-                    p.episode_length += 1
-                    if term or trunc:
-                        ended.append((j, info))
-                nxt = np.stack(next_obs)
-                self.replay.add(rows, obs, actions, rewards, nxt, terminated)  # store (s_t, a_t, r_t, s_{t+1})
+                greedy = self.learner.greedy(obs).tolist()  # a = argmax_a Q(s_t, a; theta_k), one forward pass
+                actions = np.array(  # DQNAgent.act, each agent with its own generator
+                    [
+                        g if rng.random() < eps else int(rng.integers(n_actions))
+                        for g, rng in zip(greedy, explore_rngs, strict=True)
+                    ]
+                )
+                next_obs, rewards, terminated, truncated, loop_completed = envs.step(actions)  # r_t, s_{t+1}
+                self.replay.add(rows, obs, actions, rewards, next_obs, terminated)  # store (s_t, a_t, r_t, s_{t+1})
                 env_steps += 1
+                returns += rewards
+                lengths += 1
                 if env_steps > a.learn_start and env_steps % a.learn_every == 0:
                     batch = self.replay.sample(rows, replay_rngs, a.batch_size)  # a minibatch for each agent
-                    losses = self.learner.learn(batch)  # y_j and a gradient step on L for each agent
+                    losses = self.learner.learn(*batch)  # y_j and a gradient step on L for each agent
                     if not np.isfinite(losses).all():  # as the single run, a diverged agent fails (no results)
                         stops.update(dict.fromkeys(np.flatnonzero(~np.isfinite(losses)).tolist(), DIVERGED))
                     steps = self.learner.learn_steps
                     new_mu = mu_at(steps, self.cfg.mu, self.cfg.variant.mu_switch_step)
                     if new_mu != mu:
-                        mu = new_mu
-                        for env in envs:
-                            env.mu = mu
+                        mu = envs.mu = new_mu
                     for tr, ag, writer, loss in zip(trainers, seed_agents, writers, losses.tolist(), strict=True):
                         ag.learn_steps = steps
                         tr.progress.losses.append(loss)
                         tr._log_learn(writer, loss)
-                obs = nxt
+                obs = next_obs
                 # -----------------------------------------------------------------------------------------
-                for j, info in ended:
+                resets = []
+                for j in np.flatnonzero(terminated | truncated).tolist():
                     if j in stops:
                         continue
                     tr, p = trainers[j], progress[j]
+                    p.env_steps, p.episode_return, p.episode_length = env_steps, float(returns[j]), int(lengths[j])
                     p.in_episode = False
                     p.episode += 1
-                    tr._end_episode(info)
-                    check = info["loop_completed"] or p.episode % t.eval_every == 0
+                    tr._end_episode({"loop_completed": bool(loop_completed[j])})
+                    check = loop_completed[j] or p.episode % t.eval_every == 0
                     if check and self.learner.learn_steps > 0 and tr._greedy_check(self.started) and t.stop_on_loop:
                         stops[j] = "greedy_loop_completed"
                     elif p.episode >= t.max_episodes:
                         stops[j] = "max_episodes"
                     else:
-                        obs[j] = envs[j].reset()[0]  # s_1 of the agent's next episode
-                        p.in_episode, p.episode_return, p.episode_length = True, 0.0, 0
+                        resets.append(j)
+                        p.in_episode = True
+                if resets:
+                    obs[resets] = envs.reset(np.asarray(resets))  # s_1 of those agents' next episodes
+                    returns[resets], lengths[resets] = 0.0, 0
                 if bar is not None and env_steps % 100 == 0:
                     bar.update(100)
-            obs = obs[[j for j in range(len(trainers)) if j not in stops]]
+            for j, p in enumerate(progress):  # the counters the loop kept in arrays, for the runs that stop now
+                p.env_steps, p.episode_return, p.episode_length = env_steps, float(returns[j]), int(lengths[j])
+            keep = [j for j in range(len(trainers)) if j not in stops]
+            obs, returns, lengths = obs[keep], returns[keep], lengths[keep]
             self._stop(stops)
             if bar is not None:
                 bar.set_postfix(training=len(self.active), refresh=False)
@@ -513,6 +353,8 @@ class BatchedTrainer:
                 continue
             tr.progress.stop_reason = reason
             tr.progress.elapsed_s = now
+            if self.envs is not None:
+                self.envs.write_state(j, tr.env)  # the env as the single run leaves it
             memory = tr.memory.state_dict()  # the memory's own keys (its generator state), then its contents
             memory.update(self.replay.state_dict(k))
             tr.memory.load_state_dict(memory)
@@ -521,6 +363,8 @@ class BatchedTrainer:
         keep = [j for j in range(len(self.active)) if j not in stops]
         if keep:
             self.learner.keep(keep)
+            if self.envs is not None:
+                self.envs.keep(keep)
         self.active = [self.active[j] for j in keep]
 
     def _progress_bar(self) -> Any:
@@ -531,11 +375,10 @@ class BatchedTrainer:
         return tqdm(total=self.cfg.train.max_env_steps, unit="step", desc=f"train x{len(self.active)}")
 
 
-def train_batched(cfg: Config, run_dir: Path, *, memo_observations: bool = True) -> list[dict[str, Any]]:
+def train_batched(cfg: Config, run_dir: Path) -> list[dict[str, Any]]:
     """Train seeds ``cfg.seed .. cfg.seed + num_seeds - 1`` in lockstep; seed s goes to ``run_dir / f"seed{s}"``.
 
     Returns the metrics of every seed in seed order (each also written to its ``metrics.json``).
-    ``memo_observations=False`` steps the envs without :func:`memoise_observations` (for comparisons).
     """
     run_dir.mkdir(parents=True, exist_ok=True)
-    return BatchedTrainer(cfg, run_dir, memo_observations=memo_observations).run()
+    return BatchedTrainer(cfg, run_dir).run()

@@ -98,7 +98,7 @@ class TrainConfig:
     progress: bool = True
     """Show a progress bar."""
     num_seeds: int = 1
-    """K > 1 trains seeds seed..seed+K-1 in lockstep in one process (batched tensors), one run dir each."""
+    """K > 1 trains seeds seed..seed+K-1 in lockstep in one process (stacked numpy arrays, CPU), one run dir each."""
 
 
 @dataclass
@@ -109,7 +109,7 @@ class Config:
     seed: int = 0
     """Seeds the networks, the replay sampling and the exploration (each its own stream)."""
     device: str = "cpu"
-    """cpu or cuda (tests and determinism guarantees are on the CPU)."""
+    """cpu (the hand-written numpy update) or cuda (torch autograd); tests and determinism are on the CPU."""
     env: EnvConfig = field(default_factory=EnvConfig)
     agent: AgentConfig = field(default_factory=AgentConfig)
     train: TrainConfig = field(default_factory=TrainConfig)
@@ -174,6 +174,7 @@ def validate(cfg: Config) -> None:
     _check(t.eval_every >= 1, "train.eval_every", t.eval_every, "must be >= 1")
     _check(t.log_every >= 1, "train.log_every", t.log_every, "must be >= 1")
     _check(t.num_seeds >= 1, "train.num_seeds", t.num_seeds, "must be >= 1")
+    _check(t.num_seeds == 1 or cfg.device == "cpu", "train.num_seeds", t.num_seeds, "K > 1 runs on device=cpu only")
     ce = t.checkpoint_every
     _check(ce is None or ce >= 1, "train.checkpoint_every", ce, "must be >= 1 or null")
 

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
-import numpy as np
 import torch
 from torch import nn
 
@@ -26,27 +25,12 @@ class QNetwork(nn.Module):
             width = units
         layers.append(nn.Linear(width, n_actions))
         self.net = nn.Sequential(*layers)
+        self.sizes = (obs_dim, *hidden, n_actions)  # the layer widths
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
         return self.net(obs)
 
-    def numpy_layers(self) -> list[tuple[np.ndarray, np.ndarray]]:
-        """(W, b) of each layer as numpy arrays that share this network's memory (CPU only).
-
-        The optimizer and ``load_state_dict`` update the parameters in place, so the views stay current. Acting
-        on one observation through them skips PyTorch's per-call overhead, which is most of the cost of a
-        forward pass this small (see ``make bench``).
-        """
-        linears = [m for m in self.net if isinstance(m, nn.Linear)]
-        return [(m.weight.detach().numpy(), m.bias.detach().numpy()) for m in linears]
-
-
-def numpy_forward(layers: list[tuple[np.ndarray, np.ndarray]], obs: np.ndarray) -> np.ndarray:
-    """The same MLP as :class:`QNetwork` on one observation: ReLU between the layers, none after the last."""
-    # A diverging network overflows here before its loss turns NaN; training reports that with the step.
-    with np.errstate(over="ignore", invalid="ignore"):
-        h = obs
-        for w, b in layers[:-1]:
-            h = np.maximum(w @ h + b, 0.0)
-        w, b = layers[-1]
-        return w @ h + b
+    @staticmethod
+    def parameter_names(sizes: Sequence[int]) -> list[str]:
+        """The ``state_dict()`` keys of a QNetwork with layer widths ``sizes``, in parameter order."""
+        return [f"net.{2 * i}.{kind}" for i in range(len(sizes) - 1) for kind in ("weight", "bias")]

@@ -1,50 +1,148 @@
-"""RMSprop's update, bit for bit ``torch.optim.RMSprop.step()``, without the slow square root on zeros.
+"""The optimizers of eq. (6), by hand, on one flat float32 buffer of parameters (numpy).
 
-    v <- alpha v + (1 - alpha) g^2;   theta <- theta - lr g / (sqrt(v) + eps)
+Every parameter of every agent lives in one flat array (see :class:`dqn_patrol.learner.Layout`), so one step of
+any of these optimizers is a handful of whole-buffer numpy operations, whatever the number of layers or agents.
+Each update is elementwise: entry i moves by a function of its own gradient and its own state only, with one
+step count for all, which is what keeps K agents stacked in one buffer independent (batched training).
 
-torch's ``sqrt`` takes a slow path for zeros and subnormals, and the square averages of a DQN hold many (weights
-of inputs that are always 0, dead ReLUs); :func:`rmsprop_step` clamps v to the smallest normal float first, which
-changes ``sqrt(v) + eps`` by nothing (checked by :func:`rmsprop_step_applies`).
+The maths and the defaults are those of ``torch.optim`` (the autograd path, used on CUDA, steps those):
+
+    SGD      theta <- theta - lr g
+    RMSprop  v <- alpha v + (1 - alpha) g^2;   theta <- theta - lr g / (sqrt(v) + eps)          (alpha = 0.9)
+    Adam     m <- b1 m + (1 - b1) g;  v <- b2 v + (1 - b2) g^2;
+             theta <- theta - lr / (1 - b1^t) * m / (sqrt(v) / sqrt(1 - b2^t) + eps)
+
+Their state converts to and from ``torch.optim``'s ``state_dict()`` format (:func:`torch_state_dict`), so a
+checkpoint holds the same thing whichever path wrote it.
 """
 
 from __future__ import annotations
 
+import math
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
 import torch
 
-FLOAT32_TINY = float(torch.finfo(torch.float32).tiny)  # the smallest normal float32
+OPTIMIZERS = ("sgd", "rmsprop", "adam")
+RMSPROP_ALPHA = 0.9  # the tutorial code's TensorFlow RMSProp decay (torch's default is 0.99)
+# Below this, sqrt(v) + eps == eps in float32 (sqrt(tiny) ~ 1e-19 is far under half an ulp of 1e-8), so clamping
+# v to it changes no update; it keeps subnormal square averages (slow on x86) out of the square root.
+FLOAT32_TINY = float(np.finfo(np.float32).tiny)
 
 
-def rmsprop_step_applies(optimizer: torch.optim.Optimizer) -> bool:
-    """Whether :func:`rmsprop_step` computes exactly what ``optimizer.step()`` would."""
-    if not isinstance(optimizer, torch.optim.RMSprop):
-        return False
-    d = optimizer.defaults
-    plain = not (d["momentum"] or d["centered"] or d["weight_decay"] or d["maximize"] or d["differentiable"])
-    eps = torch.tensor(d["eps"], dtype=torch.float32)
-    return plain and not d["capturable"] and bool(eps + FLOAT32_TINY**0.5 == eps)
+class Optimizer:
+    """A step count and named state buffers, each shaped like the flat parameter buffer."""
+
+    name = ""
+    buffers: tuple[str, ...] = ()  # the state's names, as torch.optim calls them
+
+    def __init__(self, lr: float, size: int) -> None:
+        self.lr = lr
+        self.steps = 0
+        self.state = {key: np.zeros(size, dtype=np.float32) for key in self.buffers}
+
+    def step(self, params: np.ndarray, grads: np.ndarray) -> None:
+        """One update of ``params`` in place from ``grads`` (both flat float32)."""
+        raise NotImplementedError
+
+    def torch_optimizer(self, params: Sequence[torch.Tensor]) -> torch.optim.Optimizer:
+        """The torch.optim optimizer with the same hyperparameters (for the autograd path and the state format)."""
+        raise NotImplementedError
+
+    def keep(self, index: np.ndarray) -> None:
+        """Keep only the entries at flat ``index`` (the parameters of the agents that go on training)."""
+        self.state = {key: buf[index] for key, buf in self.state.items()}
 
 
-@torch.no_grad()
-def rmsprop_step(optimizer: torch.optim.Optimizer) -> None:
-    """``torch.optim.RMSprop.step()`` (no momentum, not centered, no weight decay), numerically the same, faster.
+class SGD(Optimizer):
+    name = "sgd"
 
-    torch's ``sqrt`` takes a slow path for zeros and subnormals, and the square averages of a DQN hold many
-    (rows of Eval_net's first layer whose inputs are always 0, dead ReLUs): at K=32 it took about 1.8 ms of a
-    4 ms learning step. Clamping the square average to the smallest normal float first changes
-    ``sqrt(v) + eps`` by nothing (``sqrt(tiny) ~ 1e-19`` is far below half an ulp of ``eps``, which
-    :func:`rmsprop_step_applies` checks), so every parameter update is bit for bit torch's.
+    def step(self, params: np.ndarray, grads: np.ndarray) -> None:
+        self.steps += 1
+        params -= self.lr * grads  # eq. (6)
+
+    def torch_optimizer(self, params: Sequence[torch.Tensor]) -> torch.optim.Optimizer:
+        return torch.optim.SGD(params, lr=self.lr)
+
+
+class RMSprop(Optimizer):
+    name = "rmsprop"
+    buffers = ("square_avg",)
+    alpha, eps = RMSPROP_ALPHA, 1e-8
+
+    def step(self, params: np.ndarray, grads: np.ndarray) -> None:
+        self.steps += 1
+        v = self.state["square_avg"]
+        v *= self.alpha
+        v += (1 - self.alpha) * grads * grads  # v <- alpha v + (1 - alpha) g^2
+        denom = np.sqrt(np.maximum(v, FLOAT32_TINY))
+        denom += self.eps
+        params -= self.lr * grads / denom  # eq. (6), RMSProp-scaled
+
+    def torch_optimizer(self, params: Sequence[torch.Tensor]) -> torch.optim.Optimizer:
+        return torch.optim.RMSprop(params, lr=self.lr, alpha=self.alpha, eps=self.eps)
+
+
+class Adam(Optimizer):
+    name = "adam"
+    buffers = ("exp_avg", "exp_avg_sq")
+    beta1, beta2, eps = 0.9, 0.999, 1e-8
+
+    def step(self, params: np.ndarray, grads: np.ndarray) -> None:
+        self.steps += 1
+        m, v = self.state["exp_avg"], self.state["exp_avg_sq"]
+        m *= self.beta1
+        m += (1 - self.beta1) * grads
+        v *= self.beta2
+        v += (1 - self.beta2) * grads * grads
+        step_size = self.lr / (1 - self.beta1**self.steps)  # bias corrections, as torch.optim.Adam
+        denom = np.sqrt(v) / math.sqrt(1 - self.beta2**self.steps)
+        denom += self.eps
+        params -= step_size * m / denom
+
+    def torch_optimizer(self, params: Sequence[torch.Tensor]) -> torch.optim.Optimizer:
+        return torch.optim.Adam(params, lr=self.lr, betas=(self.beta1, self.beta2), eps=self.eps)
+
+
+def make_optimizer(name: str, lr: float, size: int) -> Optimizer:
+    """``agent.optimizer`` over a flat buffer of ``size`` parameters."""
+    classes: dict[str, type[Optimizer]] = {"sgd": SGD, "rmsprop": RMSprop, "adam": Adam}
+    if name not in classes:
+        raise ValueError(f"agent.optimizer={name!r}: allowed {', '.join(OPTIMIZERS)}")
+    return classes[name](lr, size)
+
+
+def torch_state_dict(
+    optimizer: Optimizer, params: Sequence[torch.Tensor], buffers: dict[str, list[np.ndarray]]
+) -> dict[str, Any]:
+    """One agent's optimizer state in ``torch.optim``'s ``state_dict()`` format.
+
+    ``params`` are that agent's torch parameters in QNetwork order, ``buffers[key][i]`` its state for parameter
+    i in the parameter's own shape. The param_groups come from the matching torch optimizer, so the autograd
+    path (CUDA) loads what the numpy path saved, and the other way round.
     """
-    for group in optimizer.param_groups:
-        lr, alpha, eps = group["lr"], group["alpha"], group["eps"]
-        for p in group["params"]:
-            if p.grad is None:
-                continue
-            state = optimizer.state[p]
-            if not state:  # as RMSprop._init_group
-                state["step"] = torch.zeros((), dtype=torch.float32)
-                state["square_avg"] = torch.zeros_like(p, memory_format=torch.preserve_format)
-            state["step"] += 1
-            square_avg, grad = state["square_avg"], p.grad
-            square_avg.mul_(alpha).addcmul_(grad, grad, value=1 - alpha)
-            avg = square_avg.clamp_min(FLOAT32_TINY).sqrt_().add_(eps)
-            p.addcdiv_(grad, avg, value=-lr)
+    groups = optimizer.torch_optimizer(params).state_dict()["param_groups"]
+    state: dict[int, dict[str, torch.Tensor]] = {}
+    if optimizer.steps and optimizer.buffers:  # torch.optim keeps no state before the first step
+        for i in range(len(params)):
+            entry = {"step": torch.tensor(float(optimizer.steps))}
+            entry.update({key: torch.from_numpy(buffers[key][i].copy()) for key in optimizer.buffers})
+            state[i] = entry
+    return {"state": state, "param_groups": groups}
+
+
+def read_torch_state_dict(optimizer: Optimizer, state: dict[str, Any], n_params: int) -> tuple[int, dict[str, list]]:
+    """(step count, ``{key: [tensor per parameter]}``) from a ``torch.optim`` state_dict (the inverse above).
+
+    A state saved before the first step holds no entries: the lists are then empty (all-zero state).
+    """
+    groups = state["param_groups"]
+    if len(groups) != 1 or len(groups[0]["params"]) != n_params:
+        raise ValueError(f"optimizer state has {len(groups)} groups, expected 1 of {n_params} parameters")
+    entries = state["state"]
+    if not entries or not optimizer.buffers:
+        return 0, {key: [] for key in optimizer.buffers}
+    steps = int(entries[0]["step"])
+    return steps, {key: [entries[i][key] for i in range(n_params)] for key in optimizer.buffers}

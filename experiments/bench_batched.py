@@ -9,7 +9,6 @@ inflates less than wall seconds) and the load average around each run. Other peo
 change these figures by tens of per cent: compare rows of one run of this script, not runs.
 
     .venv/bin/python experiments/bench_batched.py                 # K = 1, 8, 32, 3 repeats, 20000 steps
-    .venv/bin/python experiments/bench_batched.py --no-memo 32    # also K=32 without the observation memo
     .venv/bin/python experiments/bench_batched.py --profile 32    # cProfile one K=32 run instead
 """
 
@@ -39,14 +38,14 @@ def overrides(steps: int, k: int) -> list[str]:
     return [f"train.max_env_steps={steps}", "train.stop_on_loop=false", "train.progress=false", f"train.num_seeds={k}"]
 
 
-def run_once(name: str, k: int, steps: int, memo: bool, work: Path) -> dict[str, Any]:
+def run_once(name: str, k: int, steps: int, work: Path) -> dict[str, Any]:
     run_dir = Path(tempfile.mkdtemp(dir=work))
     load_before = os.getloadavg()[0]
     wall, cpu = time.perf_counter(), time.process_time()
     if name == "single":
         train(compose_config(overrides(steps, 1)), run_dir)
     else:
-        train_batched(compose_config(overrides(steps, k)), run_dir, memo_observations=memo)
+        train_batched(compose_config(overrides(steps, k)), run_dir)
     wall, cpu = time.perf_counter() - wall, time.process_time() - cpu
     env_steps = k * steps
     return {
@@ -63,7 +62,6 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=20000, help="train.max_env_steps of every agent")
     parser.add_argument("--ks", type=int, nargs="+", default=[1, 8, 32])
     parser.add_argument("--repeats", type=int, default=3)
-    parser.add_argument("--no-memo", type=int, nargs="*", default=[], metavar="K", help="also these K, memo off")
     parser.add_argument("--profile", type=int, default=None, metavar="K", help="cProfile one batched run of K")
     parser.add_argument("--out", type=Path, default=None, help="write the results as JSON here")
     args = parser.parse_args()
@@ -79,14 +77,13 @@ def main() -> None:
             stats.sort_stats("cumtime").print_stats(25)
             return
         # Warm-up, untimed: the first optimizer of a process imports torch._dynamo (~2 s), paid by whoever is first.
-        run_once("single", 1, 300, True, work)
-        run_once("batched", 2, 300, True, work)
-        configs = [("single", 1, True)] + [(f"batched K={k}", k, True) for k in args.ks]
-        configs += [(f"batched K={k} no memo", k, False) for k in args.no_memo]
-        runs: dict[str, list[dict[str, Any]]] = {name: [] for name, _, _ in configs}
+        run_once("single", 1, 300, work)
+        run_once("batched", 2, 300, work)
+        configs = [("single", 1)] + [(f"batched K={k}", k) for k in args.ks]
+        runs: dict[str, list[dict[str, Any]]] = {name: [] for name, _ in configs}
         for rep in range(args.repeats):
-            for name, k, memo in configs:
-                r = run_once(name, k, args.steps, memo, work)
+            for name, k in configs:
+                r = run_once(name, k, args.steps, work)
                 runs[name].append(r)
                 print(
                     f"repeat {rep + 1} {name:22s} {r['steps_per_s']:9.0f} steps/s  "
@@ -98,7 +95,7 @@ def main() -> None:
     print(f"\nmedian of {args.repeats}, {args.steps} env steps per agent, {os.cpu_count()} CPUs")
     print(f"{'':22s} {'steps/s':>9s} {'x single':>9s} {'steps/CPU s':>12s} {'load':>5s}")
     summary = {}
-    for name, _, _ in configs:
+    for name, _ in configs:
         rate = statistics.median(r["steps_per_s"] for r in runs[name])
         cpu_rate = statistics.median(r["steps_per_cpu_s"] for r in runs[name])
         load = statistics.median(r["load"] for r in runs[name])

@@ -128,3 +128,29 @@ def test_numpy_acting_matches_the_torch_forward_and_follows_updates():
     other = make_agent()
     other.eval_net.load_state_dict(agent.eval_net.state_dict())
     assert [other.greedy(o) for o in obs] == [agent.greedy(o) for o in obs]
+
+
+@pytest.mark.parametrize("optimizer", ["rmsprop", "adam", "sgd"])
+def test_state_dict_round_trip_continues_bit_for_bit(optimizer):
+    """Saved before any step and after some: the restored agent learns exactly as the original goes on."""
+    for warmup in (0, 5):
+        a = make_agent(optimizer=optimizer)
+        for step in range(warmup):
+            a.learn(batch(8, seed=step))
+        b = make_agent(optimizer=optimizer, rng=np.random.default_rng(99))
+        b.load_state_dict(a.state_dict())
+        for step in range(6):
+            assert a.learn(batch(8, seed=10 + step)) == b.learn(batch(8, seed=10 + step))
+        assert a.act(np.zeros(4, np.float32)) == b.act(np.zeros(4, np.float32))
+
+
+def test_numpy_update_is_autograds():
+    """The CPU path (hand-written gradient, numpy optimizer) follows torch.autograd + torch.optim to rounding."""
+    for optimizer in ("rmsprop", "adam", "sgd"):
+        fast, ref = make_agent(optimizer=optimizer), make_agent(optimizer=optimizer, autograd=True)
+        for step in range(10):
+            b = batch(16, seed=step)
+            assert fast.learn(b) == pytest.approx(ref.learn(b), rel=1e-4)
+        for p, q in zip(fast.eval_net.parameters(), ref.eval_net.parameters(), strict=True):
+            torch.testing.assert_close(p.detach(), q.detach(), rtol=1e-4, atol=1e-5)
+        assert ref.state_dict()["optimizer"]["param_groups"] == fast.state_dict()["optimizer"]["param_groups"]

@@ -11,19 +11,13 @@ import pytest
 import torch
 
 from dqn_patrol.agent import DQNAgent
-from dqn_patrol.batched import (
-    BatchedDQN,
-    BatchedReplay,
-    BatchedTrainer,
-    memoise_observations,
-    stack_qnetworks,
-    stacked_forward,
-    train_batched,
-)
+from dqn_patrol.backprop import q_values
+from dqn_patrol.batched import BatchedReplay, BatchedTrainer, memoise_observations, train_batched
 from dqn_patrol.checkpoint import CheckpointError, load_checkpoint
 from dqn_patrol.config import compose_config
 from dqn_patrol.env import PatrolRingEnv
 from dqn_patrol.evaluate import evaluate
+from dqn_patrol.learner import StackedLearner
 from dqn_patrol.networks import QNetwork
 from dqn_patrol.replay import Batch
 from dqn_patrol.train import CHECKPOINT_FORMAT, TrainingError, train
@@ -70,13 +64,19 @@ def random_batch(k: int, b: int = 4, obs_dim: int = 6, seed: int = 0) -> Batch:
 # ------------------------------------------------------------------------------------------- units
 
 
+def learner(k: int, seed: int = 0) -> StackedLearner:
+    nets = [agent.eval_net for agent in agents(k, seed=seed)]
+    return StackedLearner(nets, optimizer="rmsprop", lr=0.01, gamma=0.9, replace_target_iter=3)
+
+
 def test_stacked_forward_is_each_qnetwork():
     torch.manual_seed(0)
     nets = [QNetwork(6, 3, [8, 5]) for _ in range(3)]
+    stacked = StackedLearner(nets, optimizer="sgd", lr=0.1, gamma=0.9, replace_target_iter=3)
     x = torch.randn(3, 4, 6)
-    q = stacked_forward(stack_qnetworks(nets), x)
+    q = q_values(stacked.eval_layers, x.numpy())
     for k, net in enumerate(nets):
-        torch.testing.assert_close(q[k], net(x[k]))
+        torch.testing.assert_close(torch.from_numpy(q[k]), net(x[k]).detach())
 
 
 def test_learning_step_of_one_agent_ignores_the_others_data():
@@ -84,29 +84,36 @@ def test_learning_step_of_one_agent_ignores_the_others_data():
     batch = random_batch(3)
     bad = batch._replace(rewards=batch.rewards.copy())
     bad.rewards[0] *= 100.0
-    a = BatchedDQN(agents(3), gamma=0.9, replace_target_iter=3, device=torch.device("cpu"))
-    b = BatchedDQN(agents(3), gamma=0.9, replace_target_iter=3, device=torch.device("cpu"))
+    a, b = learner(3), learner(3)
     for _ in range(4):  # crosses a Target_net sync
-        la, lb = a.learn(batch), b.learn(bad)
+        la, lb = a.learn(*batch), b.learn(*bad)
     assert la[0] != lb[0] and np.array_equal(la[1:], lb[1:])
-    for pa, pb in zip(a.params, b.params, strict=True):
-        assert not torch.equal(pa[0], pb[0])
-        assert torch.equal(pa[1:], pb[1:])
+    for (wa, ba), (wb, bb) in zip(a.eval_layers, b.eval_layers, strict=True):
+        assert not np.array_equal(wa[0], wb[0])
+        assert np.array_equal(wa[1:], wb[1:]) and np.array_equal(ba[1:], bb[1:])
 
 
-def test_each_agent_steps_like_its_own_dqn_agent():
-    """Agent k of a batch takes the learning steps DQNAgent k takes on the same minibatches."""
-    batched = BatchedDQN(agents(3), gamma=0.9, replace_target_iter=3, device=torch.device("cpu"))
-    singles = agents(3)
-    for step in range(7):
-        batch = random_batch(3, seed=step)
-        losses = batched.learn(batch)
-        for k, agent in enumerate(singles):
-            loss = agent.learn(Batch(*(x[k] for x in batch)))
-            assert losses[k] == pytest.approx(loss, rel=1e-5)
-    for k, agent in enumerate(singles):
-        for name, value in batched.eval_net_state(k).items():
-            torch.testing.assert_close(value, agent.eval_net.state_dict()[name])
+def test_each_agent_steps_like_its_own_dqn_agent_bit_for_bit():
+    """Agent k of a batch takes exactly the learning steps DQNAgent k takes on the same minibatches, also after
+    agents leave the batch (keep) and in every optimizer."""
+    for optimizer in ("rmsprop", "adam", "sgd"):
+        singles = agents(4)
+        nets = [a.eval_net for a in agents(4)]
+        for a in singles:  # agents() builds RMSprop agents; rebuild the learners with this optimizer
+            a.learner = StackedLearner([a.eval_net], optimizer=optimizer, lr=0.01, gamma=0.9, replace_target_iter=3)
+        batched = StackedLearner(nets, optimizer=optimizer, lr=0.01, gamma=0.9, replace_target_iter=3)
+        rows = [0, 1, 2, 3]
+        for step in range(9):
+            if step == 5:
+                rows = [3, 1]  # agents 0 and 2 stop; the others go on
+                batched.keep(rows)
+            batch = random_batch(4, seed=step)
+            losses = batched.learn(*(x[rows] for x in batch))
+            for j, k in enumerate(rows):
+                assert losses[j] == singles[k].learn(Batch(*(x[k] for x in batch)))
+        for j, k in enumerate(rows):
+            for name, value in batched.net_state(j).items():
+                assert torch.equal(value, singles[k].learner.net_state(0)[name])  # type: ignore[union-attr]
 
 
 def test_replay_memories_are_kept_apart():
@@ -160,7 +167,7 @@ def test_a_seed_in_a_batch_is_the_single_run_with_that_seed(tmp_path):
     curves["single"] = np.load(tmp_path / "single" / "losses.npy")
     assert len(curves["single"]) == (700 - 200) // 5
     for name in ("alone", "batch"):
-        np.testing.assert_allclose(curves[name], curves["single"], rtol=1e-4, atol=1e-7)
+        np.testing.assert_array_equal(curves[name], curves["single"])  # bit for bit
     assert without_times(alone[0]) == without_times(batch[2]) == without_times(single)
     # distinct seeds, distinct runs
     seed3, seed4 = (np.load(tmp_path / "batch" / f"seed{s}" / "losses.npy") for s in (3, 4))
@@ -172,13 +179,13 @@ def test_agents_stopping_early_leave_the_others_untouched(tmp_path):
     over = ["train.max_episodes=150", "train.stop_on_loop=false", "train.progress=false"]
     batch = train_batched(compose_config(["train.num_seeds=3", *over]), tmp_path / "batch")
     steps = [m["env_steps"] for m in batch]
-    assert len(set(steps)) == 3 and steps[1] < steps[0], steps  # at different moments, a middle row first
+    assert len(set(steps)) == 3 and min(steps) != steps[-1], steps  # at different moments; rows shift up
     for m in batch:
         s = m["seed"]
         single = train(compose_config([f"seed={s}", *over]), tmp_path / f"single{s}")
         assert m["stop_reason"] == "max_episodes" and m["episodes"] == 150
         assert without_times(m) == without_times(single)
-        np.testing.assert_allclose(
+        np.testing.assert_array_equal(
             np.load(tmp_path / "batch" / f"seed{s}" / "losses.npy"), np.load(tmp_path / f"single{s}" / "losses.npy")
         )
         state = load_checkpoint(tmp_path / "batch" / f"seed{s}" / "checkpoint.pt")
@@ -217,9 +224,8 @@ def test_seed_dirs_hold_a_run_each_that_evaluate_loads(tmp_path):
 def test_a_diverging_agent_fails_alone(tmp_path):
     """Seed 0's loss stops being finite: it gets no results, seed 1 finishes, and the batch reports the failure."""
     trainer = BatchedTrainer(compose_config(["train.num_seeds=2", *TINY]), tmp_path)
-    with torch.no_grad():
-        for p in trainer.learner.params:
-            p[0].mul_(1e30)  # agent 0's Q values overflow
+    for w, _ in trainer.learner.eval_layers:
+        w[0] *= 1e30  # agent 0's Q values overflow
     with pytest.raises(TrainingError, match=r"seed 0: loss became (nan|inf) at learning step 1 "):
         trainer.run()
     assert not (tmp_path / "seed0" / "metrics.json").exists()

@@ -1,51 +1,71 @@
+"""The hand-written optimizers of eq. (6) (dqn_patrol/optim.py) against torch.optim."""
+
 from __future__ import annotations
 
+import numpy as np
+import pytest
 import torch
 
-from dqn_patrol.optim import rmsprop_step, rmsprop_step_applies
+from dqn_patrol.optim import FLOAT32_TINY, OPTIMIZERS, make_optimizer, read_torch_state_dict, torch_state_dict
 
 
-def test_rmsprop_step_is_torch_rmsprop_bit_for_bit():
-    """The fast step agrees with torch.optim.RMSprop on zeros, subnormals and ordinary gradients."""
-    torch.manual_seed(0)
-    shapes = [(3, 7, 5), (3, 1, 5)]
-    ours = [torch.nn.Parameter(torch.randn(s)) for s in shapes]
-    theirs = {foreach: [torch.nn.Parameter(p.detach().clone()) for p in ours] for foreach in (False, True)}
-    opt_ours = torch.optim.RMSprop(ours, lr=0.01, alpha=0.9)
-    opt_theirs = [torch.optim.RMSprop(ps, lr=0.01, alpha=0.9, foreach=f) for f, ps in theirs.items()]
-    for step in range(40):
-        for i, p in enumerate(ours):
-            g = torch.randn(p.shape) * 10.0 ** -(step % 25)
-            g[:, :2] = 0.0  # entries whose square average stays exactly 0
-            g[:, -1] = 3e-20 if step < 3 else 0.0  # square averages of ~1e-40 (subnormal), decaying to 0
-            p.grad = g.clone()
-            for ps in theirs.values():
-                ps[i].grad = g.clone()
-        rmsprop_step(opt_ours)
-        for opt in opt_theirs:
-            opt.step()
-        for ps in theirs.values():
-            for p, q in zip(ours, ps, strict=True):
-                assert torch.equal(p, q)
+@pytest.mark.parametrize("name", OPTIMIZERS)
+def test_each_step_is_torch_optims_step(name):
+    """Same hyperparameters, same gradients (incl. zeros and subnormal square averages): the same parameters."""
+    rng = np.random.default_rng(0)
+    theta = rng.normal(size=40).astype(np.float32)
+    ours = make_optimizer(name, 0.01, theta.size)
+    p = torch.nn.Parameter(torch.from_numpy(theta.copy()))
+    theirs = ours.torch_optimizer([p])
+    for step in range(60):
+        g = (rng.normal(size=40) * 10.0 ** -(step % 20)).astype(np.float32)
+        g[:5] = 0.0  # square averages that stay exactly 0
+        g[5:8] = 3e-20 if step < 3 else 0.0  # square averages of ~1e-40 (subnormal), decaying to 0
+        ours.step(theta, g)
+        p.grad = torch.from_numpy(g.copy())
+        theirs.step()
+        np.testing.assert_allclose(theta, p.detach().numpy(), rtol=2e-6, atol=1e-8)
+    assert ours.steps == 60
 
 
-def test_rmsprop_step_state_is_torch_rmsprop_state():
-    """Checkpoints written by one load into the other: the same keys and values."""
-    torch.manual_seed(0)
-    a = [torch.nn.Parameter(torch.randn(16, 8))]
-    b = [torch.nn.Parameter(a[0].detach().clone())]
-    opt_a, opt_b = (torch.optim.RMSprop(ps, lr=0.01, alpha=0.9) for ps in (a, b))
-    for _ in range(5):
-        g = torch.randn(16, 8) * (torch.rand(16, 8) < 0.5)
-        a[0].grad, b[0].grad = g.clone(), g.clone()
-        opt_a.step()
-        rmsprop_step(opt_b)
-    sa, sb = opt_a.state_dict()["state"][0], opt_b.state_dict()["state"][0]
-    assert set(sa) == set(sb) and torch.equal(sa["square_avg"], sb["square_avg"]) and sa["step"] == sb["step"]
+def test_rmsprop_clamp_changes_no_update():
+    """sqrt(max(v, tiny)) + eps == sqrt(v) + eps in float32 for every v in [0, tiny]: the clamp is exact."""
+    v = np.array([0.0, 1e-45, 1e-40, FLOAT32_TINY / 2, FLOAT32_TINY], dtype=np.float32)
+    eps = np.float32(1e-8)
+    assert np.array_equal(np.sqrt(np.maximum(v, FLOAT32_TINY)) + eps, np.sqrt(v) + eps)
 
 
-def test_rmsprop_step_refuses_what_it_does_not_compute():
-    p = [torch.nn.Parameter(torch.zeros(3))]
-    assert not rmsprop_step_applies(torch.optim.RMSprop(p, lr=0.01, momentum=0.9))
-    assert not rmsprop_step_applies(torch.optim.RMSprop(p, lr=0.01, centered=True))
-    assert not rmsprop_step_applies(torch.optim.Adam(p, lr=0.01))
+@pytest.mark.parametrize("name", OPTIMIZERS)
+def test_state_round_trips_through_torch_format(name):
+    """A checkpoint written by one path loads into the other: torch.optim's own state_dict() format."""
+    rng = np.random.default_rng(1)
+    params = [torch.nn.Parameter(torch.zeros(3, 2)), torch.nn.Parameter(torch.zeros(3))]
+    ours = make_optimizer(name, 0.01, 9)
+    theta = np.zeros(9, np.float32)
+    for _ in range(4):
+        ours.step(theta, rng.normal(size=9).astype(np.float32))
+    buffers = {key: [ours.state[key][:6].reshape(3, 2), ours.state[key][6:]] for key in ours.buffers}
+    sd = torch_state_dict(ours, params, buffers)
+    theirs = ours.torch_optimizer(params)
+    theirs.load_state_dict(sd)  # torch accepts it
+    assert theirs.state_dict()["param_groups"] == sd["param_groups"]
+    steps, back = read_torch_state_dict(ours, theirs.state_dict(), 2)
+    assert steps == (4 if ours.buffers else 0)
+    for key in ours.buffers:
+        np.testing.assert_array_equal(np.concatenate([t.numpy().ravel() for t in back[key]]), ours.state[key])
+    with pytest.raises(ValueError, match="expected 1 of 3 parameters"):
+        read_torch_state_dict(ours, sd, 3)
+
+
+def test_keep_selects_entries():
+    opt = make_optimizer("adam", 0.01, 6)
+    opt.step(np.zeros(6, np.float32), np.arange(6, dtype=np.float32))
+    before = {k: v.copy() for k, v in opt.state.items()}
+    opt.keep(np.array([4, 1]))
+    for key, value in opt.state.items():
+        np.testing.assert_array_equal(value, before[key][[4, 1]])
+
+
+def test_unknown_optimizer_is_refused():
+    with pytest.raises(ValueError, match=r"agent\.optimizer='lbfgs': allowed sgd, rmsprop, adam"):
+        make_optimizer("lbfgs", 0.01, 3)

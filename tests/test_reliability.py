@@ -77,7 +77,12 @@ def test_malformed_map_files_are_refused(tmp_path, write_map, text, needle):
     assert not (tmp_path / "run").exists()
 
 
-COMMON = ["train.max_env_steps=8000", "train.stop_on_loop=false", "train.progress=false", "train.checkpoint_every=300"]
+COMMON = [
+    "train.max_env_steps=20000",
+    "train.stop_on_loop=false",
+    "train.progress=false",
+    "train.checkpoint_every=1000",
+]
 
 
 def comparable(run: Path) -> tuple[dict, np.ndarray]:

@@ -1,0 +1,304 @@
+"""K copies of one :class:`~dqn_patrol.env.PatrolRingEnv` stepped together with array operations.
+
+Description
+    The batched trainer (:mod:`dqn_patrol.batched`) runs K seeds in lockstep, each with its own env of one
+    configuration. Stepping K Python envs one by one costs ~10 µs per env per step; this class steps all K
+    rows with a handful of fancy-indexed numpy operations, ~1 µs per env at K=32, and reproduces every
+    row's :class:`PatrolRingEnv` bit for bit: the same float32 observations, the same reward floats, the same
+    flags and the same state (:meth:`PatrolRingVectorEnv.write_state` hands a row back to a single env).
+
+Why per-segment tables are exact
+    In an env's own play (``reset()`` without a seed or options, and ``step``), the grid is a function of the
+    segment alone: the map plus the cells :meth:`PatrolRingEnv._advance_segment` blocked for the targets
+    already reached (``_restart_patrol`` clears them all, and segment ``s`` is only ever entered from ``s - 1``
+    or from a restart). So everything a step reads from the grid is a table over (segment, cell, action):
+    the cell a move leads to or -1 (``legal_move`` on that segment's grid, corner rule included), the
+    move's winding crossing, whether that cell earns the bonus mu (``bonus_mask``); and the observation is a
+    table over (segment, cell). The tables are built once, by a scratch copy of the env driven into each
+    segment through its own ``_restart_patrol`` / ``_advance_segment`` and asked ``observe()`` on every free
+    cell, so they hold exactly the single env's values, including the rule that a cell the route still needs
+    ahead is never blocked. What remains per row is integer state: the robot's cell index ``r * W + c``,
+    the segment, the winding numbers, the step count and the episode flags, updated with the same integer
+    arithmetic and the same comparisons as :meth:`PatrolRingEnv.step` and :meth:`PatrolRingEnv.reset`.
+
+What it does not reproduce
+    ``reset(seed=...)`` and ``reset(options=...)`` (a restart, a chosen start cell) have no counterpart in
+    :meth:`PatrolRingVectorEnv.reset`; an env that was so reset is taken over as it is (the tables cover every
+    free cell). A state whose grid is not the one its segment implies (e.g. edited by hand) is refused. The
+    rows share one ``mu``, as the K agents of one batch share one mu schedule. Actions must be integers (the
+    single env also takes floats through ``int()``); a bad action raises before any row changes, where the
+    single env has already counted the step.
+"""
+
+from __future__ import annotations
+
+import copy
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+
+from dqn_patrol.env import PatrolRingEnv
+from dqn_patrol.maps import crossing, legal_move
+from dqn_patrol.reward import OBSTACLE_REWARD, TARGET_REWARD
+
+# Reward codes of the (segment, cell, action) table; the reward is a lookup in [0.0, mu, +1, -1] by code.
+_PLAIN, _BONUS, _TARGET, _COLLISION = 0, 1, 2, 3
+
+
+def _config_mismatch(env: PatrolRingEnv, ref: PatrolRingEnv) -> str | None:
+    """What differs between two envs' configurations (None if nothing): the tables are valid for one only."""
+    if not isinstance(env, PatrolRingEnv):
+        return f"not a PatrolRingEnv but {type(env).__name__}"
+    if env.pmap.grid.shape != ref.pmap.grid.shape or not np.array_equal(env.pmap.grid, ref.pmap.grid):
+        return "another map grid"
+    if env.pmap.start != ref.pmap.start:
+        return "another start cell"
+    if env.route != ref.route:
+        return "another route (segments, waypoints or action set)"
+    checks = {
+        "moves": (env.moves, ref.moves),
+        "view_size": (env.view_size, ref.view_size),
+        "observation": (env.observation_kind, ref.observation_kind),
+        "max_episode_steps": (env.max_episode_steps, ref.max_episode_steps),
+    }
+    for name, (a, b) in checks.items():
+        if a != b:
+            return f"{name}={a!r}, not {b!r}"
+    return None
+
+
+class PatrolRingVectorEnv:
+    """K rows, each a :class:`PatrolRingEnv` of one shared configuration, stepped in lockstep.
+
+    Args:
+        envs: the envs to take over, one per row, in row order. They must share one configuration (map
+            grid, start, route, moves, view size, observation kind, ``max_episode_steps``) and one ``mu``;
+            each row starts from its env's *current* state (``state_dict()``), mid-episode or not. The envs
+            themselves are not touched afterwards: use :meth:`write_state` to copy a row back into one.
+
+    Raises:
+        ValueError: if the configurations or the mus differ, or an env's grid (or blocked cells) is not the
+            one its segment implies, or its robot is not on a free cell.
+
+    Attributes:
+        mu: the bonus of eq. (7) paid by every row (settable, as ``PatrolRingEnv.mu``).
+        obs_dim, n_actions, num_segments: as the single env's.
+    """
+
+    def __init__(self, envs: Sequence[PatrolRingEnv]) -> None:
+        if not envs:
+            raise ValueError("PatrolRingVectorEnv needs at least one env")
+        ref = envs[0]
+        for k, env in enumerate(envs):
+            why = _config_mismatch(env, ref)
+            if why is not None:
+                raise ValueError(f"env {k} has a configuration other than env 0's: {why}")
+            if env.mu != ref.mu:
+                raise ValueError(f"env {k} has mu={env.mu}, env 0 mu={ref.mu}: the rows share one mu")
+        self.obs_dim, self.n_actions, self.num_segments = ref.obs_dim, ref.n_actions, ref.num_segments
+        self.max_episode_steps = ref.max_episode_steps
+        # A scratch copy, so the caller's envs keep their state; it is also the configuration write_state checks.
+        self._ref = copy.deepcopy(ref)
+        self._build_tables(self._ref)
+        self._lut = np.zeros(4, dtype=np.float64)
+        self._lut[_TARGET], self._lut[_COLLISION] = TARGET_REWARD, OBSTACLE_REWARD
+        self.mu = ref.mu
+
+        n = len(envs)
+        self._pos = np.zeros(n, dtype=np.intp)  # cell index r * W + c
+        self._seg = np.zeros(n, dtype=np.intp)
+        self._winding = np.zeros(n, dtype=np.int64)
+        self._seg_winding = np.zeros(n, dtype=np.int64)
+        self._steps = np.zeros(n, dtype=np.int64)
+        self._reached = np.zeros(n, dtype=bool)
+        self._loop_done = np.zeros(n, dtype=bool)
+        self._terminated = np.zeros(n, dtype=bool)
+        for k, env in enumerate(envs):
+            self._read_state(k, env.state_dict())
+
+    # ------------------------------------------------------------------------------------------ tables
+
+    def _build_tables(self, scratch: PatrolRingEnv) -> None:
+        """Everything a step or reset reads from a grid, per segment, computed by the env's own code.
+
+        ``scratch`` (a private copy) walks through the segments as play would: restart, then advance.
+        """
+        h, w = scratch.pmap.grid.shape
+        n_seg, n_act, hw = self.num_segments, self.n_actions, h * w
+        self._w, self._hw = w, hw
+        self._last = n_seg - 1
+        scratch._restart_patrol()
+        self._grids = np.zeros((n_seg, h, w), dtype=scratch.grid.dtype)
+        self._blockeds = np.zeros((n_seg, h, w), dtype=bool)
+        self._start = np.zeros(n_seg, dtype=np.intp)
+        self._target = np.zeros(n_seg, dtype=np.intp)
+        # Flat over key = segment * H * W + cell, so one gather serves all rows whatever their segment.
+        self._next = np.full((n_seg * hw, n_act), -1, dtype=np.intp)
+        self._cross = np.zeros((n_seg * hw, n_act), dtype=np.int64)
+        self._code = np.full((n_seg * hw, n_act), _COLLISION, dtype=np.intp)
+        self._obs = np.zeros((n_seg * hw, self.obs_dim), dtype=np.float32)
+        hole = scratch.route.hole
+        for s in range(n_seg):
+            if s:
+                scratch._advance_segment()
+            grid, bonus = scratch.grid, scratch._bonus
+            self._grids[s], self._blockeds[s] = grid, scratch.blocked
+            (sr, sc), (tr, tc) = scratch.segment_start, scratch.target
+            self._start[s], self._target[s] = sr * w + sc, tr * w + tc
+            for r, c in np.argwhere(grid == 0).tolist():  # the cells a robot can stand on in segment s
+                key = s * hw + r * w + c
+                scratch._place((r, c))
+                self._obs[key] = scratch.observe()
+                for a, move in enumerate(scratch.moves):
+                    nxt = legal_move(grid, (r, c), move)
+                    if nxt is None:
+                        continue
+                    self._next[key, a] = nxt[0] * w + nxt[1]
+                    self._cross[key, a] = crossing((r, c), nxt, hole)
+                    self._code[key, a] = _BONUS if bonus[nxt] else _PLAIN
+
+    def _read_state(self, row: int, state: dict[str, Any]) -> None:
+        seg = int(state["segment"])
+        if not 0 <= seg < self.num_segments:
+            raise ValueError(f"env {row}: segment {seg} outside 0..{self.num_segments - 1}")
+        if not (
+            np.array_equal(state["grid"], self._grids[seg]) and np.array_equal(state["blocked"], self._blockeds[seg])
+        ):
+            raise ValueError(f"env {row}: its grid is not the one segment {seg} implies (edited or loaded by hand?)")
+        r, c = (int(v) for v in state["pos"])
+        h, w = self._grids[seg].shape
+        if not (0 <= r < h and 0 <= c < w) or self._grids[seg][r, c]:
+            raise ValueError(f"env {row}: the robot at {(r, c)} is not on a free cell")
+        if state["reached"] and seg == self._last:
+            # The single env's reset would advance past the last segment (and fail there).
+            raise ValueError(f"env {row}: 'reached' set on the last segment, where only loop_done can be")
+        self._pos[row], self._seg[row] = r * w + c, seg
+        self._winding[row], self._seg_winding[row] = int(state["winding"]), int(state["seg_winding"])
+        self._steps[row] = int(state["steps"])
+        self._reached[row], self._loop_done[row] = bool(state["reached"]), bool(state["loop_done"])
+        self._terminated[row] = bool(state["terminated"])
+
+    # -------------------------------------------------------------------------------------------- API
+
+    @property
+    def mu(self) -> float:
+        return self._mu
+
+    @mu.setter
+    def mu(self, value: float) -> None:
+        self._mu = float(value)
+        self._lut[_BONUS] = self._mu  # the reward table reads it: a Python float, stored exactly in float64
+
+    @property
+    def num_envs(self) -> int:
+        """The number of rows now (after :meth:`keep`, fewer than were built)."""
+        return len(self._pos)
+
+    def __len__(self) -> int:
+        return self.num_envs
+
+    @property
+    def segment(self) -> np.ndarray:
+        """(K,) int: every row's current segment, as ``PatrolRingEnv.segment`` (a copy)."""
+        return self._seg.copy()
+
+    def observe(self) -> np.ndarray:
+        """(K, obs_dim) float32: every row's ``PatrolRingEnv.observe()``."""
+        return self._obs[self._seg * self._hw + self._pos]
+
+    def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """One ``PatrolRingEnv.step`` for every row.
+
+        Args:
+            actions: (K,) integer actions, indexing ``moves`` as the single env does.
+
+        Returns:
+            ``(obs, rewards, terminated, truncated, loop_completed)``: (K, obs_dim) float32, (K,) float64 and
+            three (K,) bool arrays; ``loop_completed`` is the single env's ``info["loop_completed"]``.
+
+        Raises:
+            RuntimeError: if some row has terminated and was not reset since (as the single env).
+        """
+        if self._terminated.any():
+            rows = np.flatnonzero(self._terminated).tolist()
+            raise RuntimeError(f"step() after the episode terminated in rows {rows}: call reset(rows) first")
+        a = np.asarray(actions)
+        if a.shape != self._pos.shape:
+            raise ValueError(f"step() takes {self.num_envs} actions, got an array of shape {a.shape}")
+        seg = self._seg
+        key = seg * self._hw + self._pos
+        # (key, a) fancy indexing: negative or too large actions wrap or raise as moves[int(action)] does.
+        nxt = self._next[key, a]
+        collision = nxt < 0
+        self._winding += self._cross[key, a]  # 0 for an illegal move: the single env adds nothing then
+        is_last = seg == self._last
+        # The last target (S) counts only after driving round the core; nxt = -1 never equals a target.
+        reached = (nxt == self._target[seg]) & (~is_last | (self._winding != 0))
+        self._pos = np.where(collision, self._pos, nxt)
+        rewards = self._lut[np.where(reached, _TARGET, self._code[key, a])]
+        loop_done = reached & is_last
+        self._reached = reached & ~is_last
+        self._loop_done = loop_done
+        terminated = collision | reached
+        self._terminated = terminated
+        self._steps += 1
+        truncated = ~terminated & (self._steps >= self.max_episode_steps)
+        obs = self._obs[seg * self._hw + self._pos]
+        return obs, rewards, terminated.copy(), truncated, loop_done.copy()
+
+    def reset(self, rows: np.ndarray) -> np.ndarray:
+        """``PatrolRingEnv.reset()`` (no seed, no options) for the given rows.
+
+        After a completed loop the patrol restarts; after a reached target the next segment starts there (its
+        cell blocked behind is in the tables already); otherwise the current segment restarts at its start.
+
+        Args:
+            rows: integer row indices (a repeated row is reset once, which is what resetting it twice gives).
+
+        Returns:
+            (len(rows), obs_dim) float32: those rows' first observations.
+        """
+        rows = np.asarray(rows, dtype=np.intp)
+        done, reached, winding = self._loop_done[rows], self._reached[rows], self._winding[rows]
+        advance = reached & ~done
+        seg = np.where(done, 0, self._seg[rows] + advance)
+        # _advance_segment keeps the winding reached so far; _restart_patrol starts from 0.
+        seg_winding = np.where(done, 0, np.where(advance, winding, self._seg_winding[rows]))
+        pos = self._start[seg]
+        self._seg[rows], self._seg_winding[rows], self._winding[rows] = seg, seg_winding, seg_winding
+        self._pos[rows], self._steps[rows] = pos, 0
+        self._reached[rows] = self._loop_done[rows] = self._terminated[rows] = False
+        return self._obs[seg * self._hw + pos]
+
+    def write_state(self, row: int, env: PatrolRingEnv) -> None:
+        """Load row ``row``'s state into ``env`` (one of this configuration), as its own play would leave it.
+
+        Afterwards ``env.state_dict()`` equals the single env's: grid, blocked, segment, windings, flags,
+        ``pos`` as a ``(row, col)`` tuple, steps and mu.
+        """
+        why = _config_mismatch(env, self._ref)
+        if why is not None:
+            raise ValueError(f"write_state into an env of another configuration: {why}")
+        seg, pos = int(self._seg[row]), int(self._pos[row])
+        env.load_state_dict(
+            {
+                "segment": seg,
+                "grid": self._grids[seg],  # load_state_dict copies
+                "blocked": self._blockeds[seg],
+                "seg_winding": int(self._seg_winding[row]),
+                "reached": bool(self._reached[row]),
+                "loop_done": bool(self._loop_done[row]),
+                "pos": divmod(pos, self._w),
+                "winding": int(self._winding[row]),
+                "steps": int(self._steps[row]),
+                "terminated": bool(self._terminated[row]),
+                "mu": self.mu,
+            }
+        )
+
+    def keep(self, rows: Sequence[int]) -> None:
+        """Keep only ``rows``, in that order (the batch drops agents that stopped)."""
+        idx = np.asarray(rows, dtype=np.intp)
+        for name in ("_pos", "_seg", "_winding", "_seg_winding", "_steps", "_reached", "_loop_done", "_terminated"):
+            setattr(self, name, getattr(self, name)[idx])
