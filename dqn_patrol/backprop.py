@@ -63,12 +63,12 @@ def td_loss_and_grads(
     """
     hs = forward(layers, obs)
     q = hs[-1]
-    a = actions[..., None]
-    error = np.take_along_axis(q, a, axis=2)[..., 0] - y  # Q(s_j, a_j; theta) - y_j
-    batch = error.shape[1]
-    losses = np.mean(error * error, axis=1)  # eq. (5), one per agent
+    k, batch = actions.shape
+    agent, j = np.arange(k)[:, None], np.arange(batch)[None, :]
+    error = q[agent, j, actions] - y  # Q(s_j, a_j; theta) - y_j
+    losses = (error * error).sum(axis=1) / batch  # eq. (5), one per agent (np.mean's own arithmetic)
     dz = np.zeros_like(q)
-    np.put_along_axis(dz, a, (2.0 / batch * error)[..., None], axis=2)  # dL/dQ: only the action taken
+    dz[agent, j, actions] = 2.0 / batch * error  # dL/dQ: only the action taken
     for i in range(len(layers) - 1, -1, -1):
         h, (gw, gb) = hs[i], grads[i]
         np.matmul(h.transpose(0, 2, 1), dz, out=gw)  # dL/dW_l = h_{l-1}^T dz_l

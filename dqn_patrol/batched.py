@@ -43,9 +43,7 @@ import numpy as np
 from dqn_patrol.agent import DQNAgent
 from dqn_patrol.checkpoint import CheckpointError
 from dqn_patrol.config import Config, validate
-from dqn_patrol.env import PatrolRingEnv
-from dqn_patrol.learner import StackedLearner, greedy_actions
-from dqn_patrol.maps import Cell
+from dqn_patrol.learner import StackedLearner, flush_denormals, greedy_actions
 from dqn_patrol.replay import Batch
 from dqn_patrol.schedule import mu_at
 from dqn_patrol.train import CHECKPOINT, METRICS, Trainer, TrainingError
@@ -108,37 +106,6 @@ class BatchedReplay:
         n = self.size
         keys = ("obs", "next_obs", "actions", "rewards", "terminated")
         return {**{key: getattr(self, key)[:n, agent] for key in keys}, "pos": self.pos, "size": n}
-
-
-# -------------------------------------------------------------------------------------------- envs
-
-
-def memoise_observations(envs: Sequence[PatrolRingEnv]) -> None:
-    """Make ``observe()`` of ``envs`` (one env config) a lookup, shared by all of them, keyed by (cell, segment).
-
-    ``PatrolRingEnv.observe`` builds the PTZ window with a dozen small numpy calls, about half the cost of a
-    step. What it reads is the robot's cell, the target and the grid, and the last two are fixed by the
-    segment (the blocked cells are those of the targets already reached), so each (cell, segment) has one
-    observation; it is computed by the env itself on first sight and shared read-only. The test suite
-    checks that memoised envs give the same observations and the same training run as plain ones.
-    """
-    memo: dict[tuple[Cell, int], np.ndarray] = {}
-    for env in envs:
-        env.observe = _memoised(env, env.observe, memo)  # type: ignore[method-assign]
-
-
-def _memoised(
-    env: PatrolRingEnv, observe: Callable[[], np.ndarray], memo: dict[tuple[Cell, int], np.ndarray]
-) -> Callable[[], np.ndarray]:
-    def lookup() -> np.ndarray:
-        key = (env.agent_pos, env.segment)
-        obs = memo.get(key)
-        if obs is None:
-            obs = memo[key] = observe()
-            obs.flags.writeable = False
-        return obs
-
-    return lookup
 
 
 # ------------------------------------------------------------------------------------------- seeds
@@ -212,9 +179,8 @@ class BatchedTrainer:
         self.seed_agents = [SeedAgent(agent, self, k) for k, agent in enumerate(agents)]
         for t, seed_agent in zip(self.trainers, self.seed_agents, strict=True):
             t.agent = seed_agent  # type: ignore[assignment]  # the Trainer's agent, answered from the batch
-        # The envs are stepped as one PatrolRingVectorEnv (built from the seeds' own envs when training starts);
-        # the greedy patrols run on each seed's own eval env, whose observations are looked up.
-        memoise_observations([t.eval_env for t in self.trainers])
+        # The envs are stepped as one PatrolRingVectorEnv, built from the seeds' own envs when training starts
+        # (the greedy patrols run on each seed's own eval env, as in its single run).
         self.envs: PatrolRingVectorEnv | None = None
         obs_dim = self.trainers[0].memory.obs.shape[1]  # the Trainer sized it from the env
         self.replay = BatchedReplay(len(seeds), cfg.agent.memory_size, obs_dim)
@@ -240,7 +206,8 @@ class BatchedTrainer:
         bar = self._progress_bar()
         self.started = time.perf_counter()
         try:
-            self._loop(bar)
+            with flush_denormals():  # as the single run (Trainer.run)
+                self._loop(bar)
         finally:
             for w in self.writers:
                 w.close()

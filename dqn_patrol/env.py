@@ -124,6 +124,9 @@ class PatrolRingEnv(gym.Env[np.ndarray, np.int64]):
         return len(self.route.targets)
 
     def _restart_patrol(self) -> None:
+        if not getattr(self, "_canonical", False):  # the first start, or the first restart after a loaded state
+            self._memo: dict[int, tuple[np.ndarray, np.ndarray, dict[Cell, np.ndarray]]] = {}
+            self._canonical = True
         self.segment = 0
         self._grid = self.pmap.grid.copy()
         self._blocked = np.zeros(self._grid.shape, dtype=bool)
@@ -140,9 +143,20 @@ class PatrolRingEnv(gym.Env[np.ndarray, np.int64]):
         self._steps = 0
 
     def _refresh_grid(self) -> None:
-        """Recompute what depends on the grid; runs only when a cell is blocked."""
-        self._bonus = bonus_mask(self._grid)
-        self._pad_blocked = np.pad(self._blocked, self.view_size // 2, constant_values=0).astype(np.float32)
+        """Look up (computing once) what depends on the grid and the segment: the bonus cells, the padded blocked
+        cells and the observations seen so far.
+
+        From a restart on, the grid is a function of the segment alone (the map plus the cells blocked behind
+        the targets reached), so these are kept per segment; a loaded state starts a fresh memo that lasts until
+        the next restart of the patrol.
+        """
+        memo = self._memo.get(self.segment)
+        if memo is None:
+            pad_blocked = np.pad(self._blocked, self.view_size // 2, constant_values=0).astype(np.float32)
+            memo = self._memo[self.segment] = (bonus_mask(self._grid), pad_blocked, {})
+        self._bonus: np.ndarray = memo[0]  # (H, W) bool: where eq. (7) pays mu
+        self._pad_blocked: np.ndarray = memo[1]
+        self._observations: dict[Cell, np.ndarray] = memo[2]
 
     def _advance_segment(self) -> None:
         """Section 3.2: the reached target becomes the start; block the route cell just behind it."""
@@ -152,9 +166,9 @@ class PatrolRingEnv(gym.Env[np.ndarray, np.int64]):
         if behind not in self.route.cells[t:]:
             self._grid[behind] = 1
             self._blocked[behind] = True
-            self._refresh_grid()
         self._seg_winding = self._winding
         self.segment += 1
+        self._refresh_grid()
 
     # -------------------------------------------------------------------------------------- gym API
 
@@ -210,7 +224,17 @@ class PatrolRingEnv(gym.Env[np.ndarray, np.int64]):
         return self.observe(), reward, terminated, truncated, info
 
     def observe(self) -> np.ndarray:
-        """The observation of the current state (also used to resume an episode from a checkpoint)."""
+        """The observation of the current state (also used to resume an episode from a checkpoint).
+
+        It depends on the robot's cell and the segment only (see :meth:`_refresh_grid`), so each is computed
+        once and then copied from the memo: building the PTZ window was half the cost of a step.
+        """
+        obs = self._observations.get(self._pos)
+        if obs is None:
+            obs = self._observations[self._pos] = self._compute_observation()
+        return obs.copy()
+
+    def _compute_observation(self) -> np.ndarray:
         rel = (np.array(self.target, dtype=np.float32) - np.array(self._pos, dtype=np.float32)) * self._scale
         if self.observation_kind == "coords":
             return rel
@@ -252,6 +276,8 @@ class PatrolRingEnv(gym.Env[np.ndarray, np.int64]):
         self._winding, self._steps = int(state["winding"]), int(state["steps"])
         self._terminated = bool(state["terminated"])
         self.mu = float(state["mu"])
+        self._canonical = False  # a grid from elsewhere: a fresh memo, until the patrol restarts
+        self._memo = {}
         self._refresh_grid()
 
     def render(self) -> np.ndarray | None:

@@ -15,7 +15,8 @@ tests check this bit for bit.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
 from itertools import pairwise
 from typing import Any
 
@@ -25,6 +26,24 @@ import torch
 from dqn_patrol.backprop import Layer, q_values, td_loss_and_grads, td_target
 from dqn_patrol.networks import QNetwork
 from dqn_patrol.optim import make_optimizer, read_torch_state_dict, torch_state_dict
+
+
+@contextmanager
+def flush_denormals() -> Iterator[None]:
+    """Inside: subnormal floats are flushed to zero (x86 FTZ/DAZ, this thread; numpy and torch alike).
+
+    Square averages decaying towards 0 and tiny gradients pass through the subnormal range, where x86 takes a
+    microcode path ~100x slower per operation: it cost a third of a learning step at K = 32. A subnormal is
+    below 1.2e-38; flushing it changes an RMSprop denominator sqrt(v) + eps (eps = 1e-8) or a weight of order
+    0.1 by nothing representable, so in practice the runs are the ones without flushing. The single run and the
+    batch both train inside this, so they compute the same numbers.
+    """
+    flushing = torch.set_flush_denormal(True)  # False where the CPU cannot (then nothing changes)
+    try:
+        yield
+    finally:
+        if flushing:
+            torch.set_flush_denormal(False)  # torch has no getter: back to the default
 
 
 class Layout:

@@ -1,7 +1,10 @@
-"""The optimizers of eq. (6), by hand, on one flat float32 buffer of parameters (numpy).
+"""The optimizers of eq. (6), by hand, on one flat float32 buffer of parameters.
 
-Every parameter of every agent lives in one flat array (see :class:`dqn_patrol.learner.Layout`), so one step of
-any of these optimizers is a handful of whole-buffer numpy operations, whatever the number of layers or agents.
+Every parameter of every agent lives in one flat numpy array (see :class:`dqn_patrol.learner.Layout`), so one
+step of any of these optimizers is a handful of whole-buffer in-place operations, whatever the number of layers
+or agents. The operations are torch's in-place tensor ops on zero-copy views of the numpy buffers: the same
+kernels ``torch.optim`` runs (so the updates are torch.optim's bit for bit, which tests/test_optim.py checks),
+and about twice as fast as numpy's on a K = 32 buffer, since torch fuses ``v + c g^2`` and ``p - lr g / d``.
 Each update is elementwise: entry i moves by a function of its own gradient and its own state only, with one
 step count for all, which is what keeps K agents stacked in one buffer independent (batched training).
 
@@ -28,7 +31,7 @@ import torch
 OPTIMIZERS = ("sgd", "rmsprop", "adam")
 RMSPROP_ALPHA = 0.9  # the tutorial code's TensorFlow RMSProp decay (torch's default is 0.99)
 # Below this, sqrt(v) + eps == eps in float32 (sqrt(tiny) ~ 1e-19 is far under half an ulp of 1e-8), so clamping
-# v to it changes no update; it keeps subnormal square averages (slow on x86) out of the square root.
+# v to it changes no update; it keeps zeros and subnormals out of torch's sqrt, which takes a slow path on them.
 FLOAT32_TINY = float(np.finfo(np.float32).tiny)
 
 
@@ -61,7 +64,7 @@ class SGD(Optimizer):
 
     def step(self, params: np.ndarray, grads: np.ndarray) -> None:
         self.steps += 1
-        params -= self.lr * grads  # eq. (6)
+        torch.from_numpy(params).add_(torch.from_numpy(grads), alpha=-self.lr)  # eq. (6)
 
     def torch_optimizer(self, params: Sequence[torch.Tensor]) -> torch.optim.Optimizer:
         return torch.optim.SGD(params, lr=self.lr)
@@ -74,12 +77,10 @@ class RMSprop(Optimizer):
 
     def step(self, params: np.ndarray, grads: np.ndarray) -> None:
         self.steps += 1
-        v = self.state["square_avg"]
-        v *= self.alpha
-        v += (1 - self.alpha) * grads * grads  # v <- alpha v + (1 - alpha) g^2
-        denom = np.sqrt(np.maximum(v, FLOAT32_TINY))
-        denom += self.eps
-        params -= self.lr * grads / denom  # eq. (6), RMSProp-scaled
+        p, g, v = (torch.from_numpy(a) for a in (params, grads, self.state["square_avg"]))
+        v.mul_(self.alpha).addcmul_(g, g, value=1 - self.alpha)  # v <- alpha v + (1 - alpha) g^2
+        denom = v.clamp_min(FLOAT32_TINY).sqrt_().add_(self.eps)
+        p.addcdiv_(g, denom, value=-self.lr)  # eq. (6), RMSProp-scaled
 
     def torch_optimizer(self, params: Sequence[torch.Tensor]) -> torch.optim.Optimizer:
         return torch.optim.RMSprop(params, lr=self.lr, alpha=self.alpha, eps=self.eps)
@@ -92,15 +93,13 @@ class Adam(Optimizer):
 
     def step(self, params: np.ndarray, grads: np.ndarray) -> None:
         self.steps += 1
-        m, v = self.state["exp_avg"], self.state["exp_avg_sq"]
-        m *= self.beta1
-        m += (1 - self.beta1) * grads
-        v *= self.beta2
-        v += (1 - self.beta2) * grads * grads
+        p, g = torch.from_numpy(params), torch.from_numpy(grads)
+        m, v = torch.from_numpy(self.state["exp_avg"]), torch.from_numpy(self.state["exp_avg_sq"])
+        m.lerp_(g, 1 - self.beta1)  # m <- b1 m + (1 - b1) g
+        v.mul_(self.beta2).addcmul_(g, g, value=1 - self.beta2)
         step_size = self.lr / (1 - self.beta1**self.steps)  # bias corrections, as torch.optim.Adam
-        denom = np.sqrt(v) / math.sqrt(1 - self.beta2**self.steps)
-        denom += self.eps
-        params -= step_size * m / denom
+        denom = (v.sqrt() / math.sqrt(1 - self.beta2**self.steps)).add_(self.eps)
+        p.addcdiv_(m, denom, value=-step_size)
 
     def torch_optimizer(self, params: Sequence[torch.Tensor]) -> torch.optim.Optimizer:
         return torch.optim.Adam(params, lr=self.lr, betas=(self.beta1, self.beta2), eps=self.eps)

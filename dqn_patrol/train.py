@@ -24,6 +24,7 @@ from dqn_patrol.checkpoint import CheckpointError, load_checkpoint, save_checkpo
 from dqn_patrol.config import Config, ConfigError, compose_config, describe_config_error, register_configs, validate
 from dqn_patrol.convergence import convergence_step, loss_at_convergence
 from dqn_patrol.env import PatrolRingEnv
+from dqn_patrol.learner import flush_denormals
 from dqn_patrol.maps import MapError
 from dqn_patrol.patrol import greedy_patrol
 from dqn_patrol.replay import ReplayMemory
@@ -200,13 +201,14 @@ class Trainer:
         bar = self._progress_bar()
         if self.cfg.train.checkpoint_every and not ckpt.exists():
             self.save()  # a run killed before its first checkpoint can then resume too
-        try:
-            self._loop(writer, bar)
-        finally:
-            writer.close()
-            if bar is not None:
-                bar.close()
-        return self._finish()
+        with flush_denormals():  # as the batched trainer, so the two compute the same numbers
+            try:
+                self._loop(writer, bar)
+            finally:
+                writer.close()
+                if bar is not None:
+                    bar.close()
+            return self._finish()
 
     def _loop(self, writer: Any, bar: Any) -> None:
         cfg, env, agent, memory, p = self.cfg, self.env, self.agent, self.memory, self.progress

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-from itertools import pairwise
 from pathlib import Path
 
 import numpy as np
@@ -12,10 +11,9 @@ import torch
 
 from dqn_patrol.agent import DQNAgent
 from dqn_patrol.backprop import q_values
-from dqn_patrol.batched import BatchedReplay, BatchedTrainer, memoise_observations, train_batched
+from dqn_patrol.batched import BatchedReplay, BatchedTrainer, train_batched
 from dqn_patrol.checkpoint import CheckpointError, load_checkpoint
 from dqn_patrol.config import compose_config
-from dqn_patrol.env import PatrolRingEnv
 from dqn_patrol.evaluate import evaluate
 from dqn_patrol.learner import StackedLearner
 from dqn_patrol.networks import QNetwork
@@ -131,27 +129,6 @@ def test_replay_memories_are_kept_apart():
     # agent k draws its indices with the call ReplayMemory.sample makes on its generator
     expected = np.random.default_rng(2).integers(0, 4, size=16)
     np.testing.assert_array_equal(replay.state_dict(2)["obs"][expected], batch.obs[2])
-
-
-def test_memoised_observations_are_the_envs_own():
-    """Twice round the patrol route (every segment advance and a restart), then random moves: lookups agree."""
-    plain, memo = PatrolRingEnv(), PatrolRingEnv()
-    memoise_observations([memo])
-
-    def step_both(action: int) -> None:
-        o1, _, term, trunc, _ = plain.step(action)
-        o2, *_ = memo.step(action)
-        np.testing.assert_array_equal(o1, o2)
-        if term or trunc:
-            np.testing.assert_array_equal(plain.reset()[0], memo.reset()[0])
-
-    np.testing.assert_array_equal(plain.reset()[0], memo.reset()[0])
-    cells = plain.route.cells
-    for _ in range(2):
-        for a, b in pairwise(cells):
-            step_both(plain.moves.index((b[0] - a[0], b[1] - a[1])))
-    for action in np.random.default_rng(0).integers(4, size=3000):
-        step_both(int(action))
 
 
 # ------------------------------------------------------------------------------------------- runs

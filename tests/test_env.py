@@ -172,3 +172,35 @@ def test_small_ascii_map_env(write_map):
     env = PatrolRingEnv(map=str(write_map(SMALL_RING)), segments=3)
     env.reset(seed=0)
     assert drive_route(env)[-1]["loop_completed"]
+
+
+def test_memoised_observations_are_computed_ones():
+    """Twice round the route (every segment advance, a restart), random moves, then a loaded state with a grid
+    of its own: every observation is what the env computes from scratch, and callers get their own copy."""
+    env = PatrolRingEnv()
+
+    def check(obs: np.ndarray) -> None:
+        np.testing.assert_array_equal(obs, env._compute_observation())
+        obs[:] = 7.0  # the caller's copy, not the memo's
+        np.testing.assert_array_equal(env.observe(), env._compute_observation())
+
+    def step(action: int) -> None:
+        obs, _, term, trunc, _ = env.step(action)
+        check(obs)
+        if term or trunc:
+            check(env.reset()[0])
+
+    check(env.reset()[0])
+    cells = env.route.cells
+    for _ in range(2):
+        for a, b in pairwise(cells):
+            step(env.moves.index((b[0] - a[0], b[1] - a[1])))
+    assert env.segment == 0 and env.blocked.sum() == 0  # restarted after the second loop
+    for action in np.random.default_rng(0).integers(4, size=2000):
+        step(int(action))
+    state = env.state_dict()
+    state["grid"][env.pmap.start[0] + 1, env.pmap.start[1]] = 1  # a grid its segment does not imply
+    env.load_state_dict(state)
+    check(env.observe())
+    for action in np.random.default_rng(1).integers(4, size=2000):
+        step(int(action))

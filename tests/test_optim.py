@@ -12,6 +12,7 @@ from dqn_patrol.optim import FLOAT32_TINY, OPTIMIZERS, make_optimizer, read_torc
 @pytest.mark.parametrize("name", OPTIMIZERS)
 def test_each_step_is_torch_optims_step(name):
     """Same hyperparameters, same gradients (incl. zeros and subnormal square averages): the same parameters."""
+    torch.set_flush_denormal(False)
     rng = np.random.default_rng(0)
     theta = rng.normal(size=40).astype(np.float32)
     ours = make_optimizer(name, 0.01, theta.size)
@@ -24,7 +25,7 @@ def test_each_step_is_torch_optims_step(name):
         ours.step(theta, g)
         p.grad = torch.from_numpy(g.copy())
         theirs.step()
-        np.testing.assert_allclose(theta, p.detach().numpy(), rtol=2e-6, atol=1e-8)
+        np.testing.assert_array_equal(theta, p.detach().numpy())  # the same kernels: bit for bit
     assert ours.steps == 60
 
 
