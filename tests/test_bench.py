@@ -34,9 +34,13 @@ def test_quick_bench_writes_every_section(quick_report: tuple[str, dict]) -> Non
     assert "steps/s" in text
     assert "Overhead of TensorBoard logging" in text
     assert "645 bytes" in text  # 2 * 79 * 4 + 8 + 4 + 1 for the default ptz observation
-    batched = raw["batched"]
-    assert batched["available"] or "not available" in text
+    assert raw["batched"]["available"] and len(raw["batched"]["runs"]) == 1
     assert raw["profile"]["parts"]["learning step"] > 0
+    from experiments.bench.run import GRADIENT, LEARN_PARTS, OPT_STEP, TARGET_FORWARD
+
+    parts = raw["profile"]["learn_parts"]
+    assert set(parts) == set(LEARN_PARTS) and min(parts[k] for k in (GRADIENT, OPT_STEP, TARGET_FORWARD)) > 0
+    assert abs(sum(parts.values()) - raw["profile"]["learn_s"]) < 1e-6 * raw["profile"]["learn_s"] + 1e-9
     assert raw["env"]["raw_sps"] > 0
 
 

@@ -70,7 +70,6 @@ class Budget:
     batched_steps: int  # env steps of each batched agent
     batched_repeats: int
     profile_steps: int
-    batched_fallback: bool = True  # while the CLI lacks num_seeds: measure train_batched() directly instead
 
 
 FULL = Budget(
@@ -79,7 +78,7 @@ FULL = Budget(
     env_steps=50000,
     env_repeats=3,
     batched_k=32,
-    batched_steps=5000,
+    batched_steps=20000,  # the single runs' budget, per agent
     batched_repeats=2,
     profile_steps=20000,
 )
@@ -92,7 +91,6 @@ QUICK = Budget(
     batched_steps=300,
     batched_repeats=1,
     profile_steps=600,
-    batched_fallback=False,
 )
 
 
@@ -252,17 +250,6 @@ def env_ceiling(budget: Budget) -> dict[str, Any]:
 
 # -------------------------------------------------------------------------------------------- batched
 
-BATCHED_IN_PROCESS = """
-import json, sys, time
-from pathlib import Path
-from dqn_patrol.batched import train_batched
-from dqn_patrol.config import compose_config
-cfg = compose_config(sys.argv[2:])
-started = time.perf_counter()
-metrics = train_batched(cfg, Path(sys.argv[1]))
-print(json.dumps({"call_s": time.perf_counter() - started, "metrics": metrics}))
-"""
-
 
 def batched(budget: Budget, tmp: Path) -> dict[str, Any]:
     """``python -m dqn_patrol.train train.num_seeds=K``; "not available" unless it writes K seed directories."""
@@ -279,12 +266,7 @@ def batched(budget: Budget, tmp: Path) -> dict[str, Any]:
             result["reason"] = f"the CLI failed (exit {proc.returncode}): {lines[-1] if lines else ''}"
         elif not all(f.exists() for f in seed_files):
             single = (run_dir / "metrics.json").exists()
-            result["reason"] = (
-                "the CLI accepted train.num_seeds but trained a single agent (batched mode not wired into "
-                "dqn_patrol.train yet)"
-                if single
-                else "the CLI wrote no seed directories"
-            )
+            result["reason"] = "the CLI trained a single agent" if single else "the CLI wrote no seed directories"
         else:
             ms = [json.loads(f.read_text()) for f in seed_files]
             result["runs"].append(_batched_run(ms, wall))
@@ -295,8 +277,6 @@ def batched(budget: Budget, tmp: Path) -> dict[str, Any]:
             break
     if not result["available"]:
         log(f"batched (CLI): not available: {result['reason']}")
-        if budget.batched_fallback:
-            result["in_process"] = batched_in_process(k, steps, overrides, tmp)
     return result
 
 
@@ -304,23 +284,6 @@ def _batched_run(ms: list[dict[str, Any]], wall: float) -> dict[str, float]:
     total = sum(int(m["env_steps"]) for m in ms)
     loop = max(float(m["operation_time_s"]) for m in ms)  # every seed's time runs from the batch's start
     return {"agent_steps": total, "loop_s": loop, "wall_s": wall, "loop_sps": total / loop, "wall_sps": total / wall}
-
-
-def batched_in_process(k: int, steps: int, overrides: list[str], tmp: Path) -> dict[str, Any] | None:
-    """While the CLI is not wired: ``dqn_patrol.batched.train_batched`` called directly, for information."""
-    if importlib.util.find_spec("dqn_patrol.batched") is None:
-        return None
-    run_dir = Path(tempfile.mkdtemp(prefix="batched-ip-", dir=tmp))
-    cmd = [sys.executable, "-c", BATCHED_IN_PROCESS, str(run_dir), *overrides]
-    proc, wall, _cpu = run_child(cmd)
-    shutil.rmtree(run_dir, ignore_errors=True)
-    if proc.returncode != 0:
-        lines = proc.stderr.strip().splitlines()
-        return {"error": lines[-1] if lines else f"exit {proc.returncode}"}
-    out = json.loads(proc.stdout.strip().splitlines()[-1])
-    r = _batched_run(out["metrics"], wall)
-    log(f"batched K={k} via train_batched(): {r['loop_sps']:,.0f} agg steps/s (loop)")
-    return r
 
 
 # -------------------------------------------------------------------------------------------- profile
@@ -357,18 +320,14 @@ CHECKPOINTS = "checkpoints"
 OTHER = "other (loop body, episode bookkeeping, mu schedule)"
 COMPONENTS = (LEARN, ENV, ACT, REPLAY_ADD, REPLAY_SAMPLE, LOGGING, GREEDY_CHECKS, CHECKPOINTS, OTHER)
 
-FORWARD = "forward (Eval_net + Target_net)"
-BACKWARD = "backward"
-OPT_STEP = "optimizer step (RMSprop)"
-ZERO_GRAD = "zero_grad"
-TD = "TD target (eq. 4)"
-LOSS = "loss (eq. 5)"
+TARGET_FORWARD = "Target_net forward on s' (eq. 4)"
+TD = "TD target y (eq. 4)"
+EVAL_FORWARD = "Eval_net forward on s (eq. 5)"
+GRADIENT = "loss and hand-written gradient (eq. 5)"
+OPT_STEP = "optimizer step (RMSprop, eq. 6)"
 SYNC = "Target_net copy"
-GLUE = "numpy->tensor, gather, no_grad, .item(), learn()'s own Python"
-
-
-def _is_forward(func: FuncKey) -> bool:
-    return func[2] in ("_wrapped_call_impl", "_call_impl") or _is(func, "dqn_patrol/networks.py")
+GLUE = "learn()'s own Python (K = 1 views, errstate)"
+LEARN_PARTS = (TARGET_FORWARD, TD, EVAL_FORWARD, GRADIENT, OPT_STEP, SYNC, GLUE)
 
 
 def _loop_component(func: FuncKey) -> str:
@@ -391,23 +350,30 @@ def _loop_component(func: FuncKey) -> str:
     return OTHER
 
 
-def _learn_component(func: FuncKey) -> str:
-    path = func[0].replace(os.sep, "/")
-    if _is_forward(func):
-        return FORWARD
-    if _is(func, "torch/_tensor.py", "backward"):
-        return BACKWARD
-    if "/torch/optim/" in path:
-        return ZERO_GRAD if func[2] == "zero_grad" else OPT_STEP
-    if func[2] == "zero_grad" or path.endswith("torch/_compile.py"):  # zero_grad is behind torch._disable_dynamo
-        return ZERO_GRAD
-    if func[2] == "td_target":
-        return TD
-    if func[2] in ("mse_loss", "smooth_l1_loss", "huber_loss"):
-        return LOSS
-    if func[2] == "sync_target":
-        return SYNC
-    return GLUE
+def learn_breakdown(stats: dict[FuncKey, Any], agent_learn: FuncKey) -> dict[str, float]:
+    """Seconds of ``DQNAgent.learn`` in each part of the update (StackedLearner.learn and what it calls)."""
+    parts = dict.fromkeys(LEARN_PARTS, 0.0)
+    learner = _find(stats, "dqn_patrol/learner.py", "learn")
+    if learner is None:
+        parts[GLUE] = float(stats[agent_learn][3])
+        return parts
+    for func, sec in _callees(stats, learner).items():
+        if _is(func, "dqn_patrol/backprop.py", "q_values"):
+            parts[TARGET_FORWARD] += sec
+        elif _is(func, "dqn_patrol/backprop.py", "td_target"):
+            parts[TD] += sec
+        elif _is(func, "dqn_patrol/backprop.py", "td_loss_and_grads"):
+            forward = sum(t for f, t in _callees(stats, func).items() if _is(f, "dqn_patrol/backprop.py", "forward"))
+            parts[EVAL_FORWARD] += forward
+            parts[GRADIENT] += sec - forward
+        elif _is(func, "dqn_patrol/optim.py", "step"):
+            parts[OPT_STEP] += sec
+        elif _is(func, "dqn_patrol/learner.py", "sync_target"):
+            parts[SYNC] += sec
+        else:
+            parts[GLUE] += sec
+    parts[GLUE] += float(stats[learner][2]) + float(stats[agent_learn][3]) - float(stats[learner][3])
+    return parts
 
 
 def _timed(fn: Callable[..., Any], totals: dict[str, float], name: str) -> Callable[..., Any]:
@@ -485,15 +451,13 @@ def profile(budget: Budget, tmp: Path) -> dict[str, Any]:
     parts[OTHER] += float(stats[loop][2])  # the loop's own Python
 
     learn_s = float(stats[learn][3])
-    learn_parts = dict.fromkeys((FORWARD, BACKWARD, OPT_STEP, ZERO_GRAD, TD, LOSS, SYNC, GLUE), 0.0)
-    for func, sec in _callees(stats, learn).items():
-        learn_parts[_learn_component(func)] += sec
-    learn_parts[GLUE] += float(stats[learn][2])
+    learn_parts = learn_breakdown(stats, learn)
 
     # Acting: the share of greedy() (all its callers) spent in the network's forward, applied to act().
     forward_share = None
-    if greedy is not None and stats[greedy][3] > 0:
-        fwd = sum(s for f, s in _callees(stats, greedy).items() if _is_forward(f))
+    acting = _find(stats, "dqn_patrol/learner.py", "greedy_actions")
+    if greedy is not None and acting is not None and stats[greedy][3] > 0:
+        fwd = sum(t for f, t in _callees(stats, acting).items() if _is(f, "dqn_patrol/backprop.py", "q_values"))
         forward_share = fwd / float(stats[greedy][3])
 
     top = sorted(stats.items(), key=lambda kv: kv[1][2], reverse=True)[:15]
@@ -736,18 +700,15 @@ def report(res: dict[str, Any]) -> str:
             f"{fmt(median([r['wall_sps'] for r in runs]))} over the whole process; "
             f"{agg / ours['loop_sps']:.1f}x one agent's {fmt(ours['loop_sps'])}.",
         ]
-    else:
-        lines.append(f"`train.num_seeds={bt['k']}` via the CLI: **not available** ({bt['reason']}).")
-        ip = bt.get("in_process")
-        if ip and "error" not in ip:
+        if tp["have_sb3"]:
+            sb3_sps = summary(tp["runs"]["sb3"])["loop_sps"]
             lines += [
                 "",
-                f"For information, `dqn_patrol.batched.train_batched` called directly (K={bt['k']}, "
-                f"{bt['steps']:,} env steps each, one run): aggregate {fmt(ip['loop_sps'])} env steps/s in the loop, "
-                f"{fmt(ip['wall_sps'])} over the whole process; {ip['loop_sps'] / ours['loop_sps']:.1f}x one agent.",
+                f"Against SB3 (one agent, section 1): **{agg / sb3_sps:.1f}x** in aggregate (goal: 50x at K = 32); "
+                f"one agent alone: **{ours['loop_sps'] / sb3_sps:.2f}x** (goal: 5x).",
             ]
-        elif ip:
-            lines += ["", f"`dqn_patrol.batched.train_batched` called directly failed: {ip['error']}"]
+    else:
+        lines.append(f"`train.num_seeds={bt['k']}` via the CLI: **not available** ({bt['reason']}).")
     lines.append("")
 
     pr = res["profile"]
@@ -794,7 +755,7 @@ def report(res: dict[str, Any]) -> str:
         lines += [
             "",
             f"Acting: {pr['act_forward_share']:.0%} of `greedy()` (cProfile) is the Eval_net forward (the rest: "
-            "argmax, conversions, no_grad).",
+            "argmax, the K = 1 reshapes, errstate).",
         ]
     lines += ["", "Top functions by own time (cProfile, whole call):", ""]
     rows = [[f"`{name}`", f"{calls:,}", f"{tt:.3f}", f"{ct:.3f}"] for name, calls, tt, ct in pr["top"]]
