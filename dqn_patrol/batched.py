@@ -21,9 +21,11 @@ the same step, as in each single run. An agent stops on its own budget (``max_ep
 greedy patrol (``stop_on_loop``) or at ``max_env_steps``: its metrics, losses and checkpoint are written at
 that moment and it is removed from the batch, so it never changes again while the others go on.
 
-Times. ``operation_time_s`` (and ``first_greedy_loop_time_s``) of a seed are wall seconds from the start of
-the batch to that seed's stop (to its first completed greedy patrol); they include the time spent on the other
-agents of the batch, so they are not comparable with a single run's times.
+Times. The batch's wall time is shared out among the agents training at each moment: while n agents train,
+each is charged 1/n of every second. A seed's ``operation_time_s`` (and ``first_greedy_loop_time_s``) is what it
+was charged up to its stop (to its first completed greedy patrol), so the seeds' times add up to the batch's
+wall time, and a seed that trains twice as many steps as another is charged about twice as much. It is the
+cost of the seed's run in batched mode, lower than its single run's time by the batch's speed-up.
 
 Not resumable. Batched runs are restarted, not resumed: ``train.checkpoint_every`` is ignored, and a seed
 directory that already holds results is refused (delete it or use a new run dir).
@@ -188,7 +190,12 @@ class BatchedTrainer:
         self.results: list[dict[str, Any] | None] = [None] * len(seeds)
         self.writers: list[Any] = []
         self.failures: list[str] = []  # seeds whose loss stopped being finite
-        self.started = 0.0
+        self.charged = [0.0] * len(seeds)  # wall seconds charged to each seed (module docstring, "Times")
+        self.phase_start = 0.0  # when the active set last changed
+
+    def charge(self, index: int) -> float:
+        """The wall seconds charged to seed ``index`` so far (its share of every second since the start)."""
+        return self.charged[index] + (time.perf_counter() - self.phase_start) / len(self.active)
 
     def row(self, index: int) -> int:
         """The batch row of seed ``index`` while it trains."""
@@ -204,7 +211,7 @@ class BatchedTrainer:
             SummaryWriter(str(d / "tb"), purge_step=0 if (d / "tb").exists() else None) for d in self.seed_dirs
         ]
         bar = self._progress_bar()
-        self.started = time.perf_counter()
+        self.phase_start = time.perf_counter()
         try:
             with flush_denormals():  # as the single run (Trainer.run)
                 self._loop(bar)
@@ -285,7 +292,9 @@ class BatchedTrainer:
                     p.episode += 1
                     tr._end_episode({"loop_completed": bool(loop_completed[j])})
                     check = loop_completed[j] or p.episode % t.eval_every == 0
-                    if check and self.learner.learn_steps > 0 and tr._greedy_check(self.started) and t.stop_on_loop:
+                    # _greedy_check reads perf_counter() - started as the seed's time: make that its charge.
+                    started = time.perf_counter() - self.charge(self.active[j])
+                    if check and self.learner.learn_steps > 0 and tr._greedy_check(started) and t.stop_on_loop:
                         stops[j] = "greedy_loop_completed"
                     elif p.episode >= t.max_episodes:
                         stops[j] = "max_episodes"
@@ -307,7 +316,11 @@ class BatchedTrainer:
 
     def _stop(self, stops: dict[int, str]) -> None:
         """Write the runs at batch rows ``stops`` as they are now, then drop them from the batch."""
-        now = time.perf_counter() - self.started
+        now = time.perf_counter()
+        share = (now - self.phase_start) / len(self.active)
+        for k in self.active:
+            self.charged[k] += share
+        self.phase_start = now
         for j, reason in stops.items():
             k = self.active[j]
             tr = self.trainers[k]
@@ -319,7 +332,7 @@ class BatchedTrainer:
                 self.writers[k].close()
                 continue
             tr.progress.stop_reason = reason
-            tr.progress.elapsed_s = now
+            tr.progress.elapsed_s = self.charged[k]
             if self.envs is not None:
                 self.envs.write_state(j, tr.env)  # the env as the single run leaves it
             memory = tr.memory.state_dict()  # the memory's own keys (its generator state), then its contents
