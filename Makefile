@@ -5,7 +5,7 @@ ARGS    ?=
 
 SEEDS    ?= 10
 LAUNCHER ?= joblib
-BATCHED  ?= 0
+BATCHED  ?= 1
 
 .PHONY: install train test lint tensorboard table2 bench clean
 

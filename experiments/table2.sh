@@ -13,9 +13,10 @@
 #   OUT [experiments/table2]       aggregation output dir
 #   MAX_ENV_STEPS [60000]          env-step budget of a Table 2 run (mu = 0.5 rarely stops on its own)
 #   ABLATION_MAX_ENV_STEPS [30000] env-step budget of an env.segments=1 run
-#   BATCHED [0]                    1: each variant's seeds train in lockstep in one process (train.num_seeds):
-#                                  several times the throughput, but a seed's operation_time_s is then the wall
-#                                  time of its batch up to its stop, not comparable with the paper's
+#   BATCHED [1]                    1: each group's seeds train in lockstep in one process (train.num_seeds;
+#                                  the same runs bit for bit, 55 s instead of 78 s for 10 seeds on 2 cores), a
+#                                  seed's operation_time_s being its share of the batch's wall time; 0: one
+#                                  process per run (operation_time_s = the run's own wall time)
 #   PYTHON [.venv/bin/python]
 #
 # The aggregation always runs, even when the sweep failed (a failing job stops Hydra before on_multirun_end, so
@@ -31,7 +32,7 @@ OUT="${OUT:-experiments/table2}"
 MAX_ENV_STEPS="${MAX_ENV_STEPS:-60000}"
 ABLATION_MAX_ENV_STEPS="${ABLATION_MAX_ENV_STEPS:-30000}"
 PYTHON="${PYTHON:-.venv/bin/python}"
-BATCHED="${BATCHED:-0}"
+BATCHED="${BATCHED:-1}"
 
 if ! [[ "$SEEDS" =~ ^[1-9][0-9]*$ ]]; then
     echo "error: SEEDS=$SEEDS: must be a positive integer" >&2
@@ -49,13 +50,30 @@ keep_going() {  # run a command; remember the first failure instead of stopping 
     "$@" || rc=$?
     if [[ $rc -ne 0 && $status -eq 0 ]]; then status=$rc; fi
 }
+variants() {
+    "$PYTHON" -m dqn_patrol.train -m variant=dqn,mu05,mu1e6,changeable "${common[@]}" \
+        "train.max_env_steps=$MAX_ENV_STEPS" "hydra.sweep.dir=$SWEEP/variants"
+}
+ablation() {
+    "$PYTHON" -m dqn_patrol.train -m variant=dqn env.segments=1 "${common[@]}" \
+        "train.max_env_steps=$ABLATION_MAX_ENV_STEPS" "hydra.sweep.dir=$SWEEP/segments1"
+}
 start=$SECONDS
 echo "== Table 2 sweep: 4 variants x $SEEDS seeds, budget $MAX_ENV_STEPS env steps, launcher $LAUNCHER" >&2
-keep_going "$PYTHON" -m dqn_patrol.train -m variant=dqn,mu05,mu1e6,changeable "${common[@]}" \
-    "train.max_env_steps=$MAX_ENV_STEPS" "hydra.sweep.dir=$SWEEP/variants"
 echo "== ablation: plain DQN (env.segments=1) x $SEEDS seeds, budget $ABLATION_MAX_ENV_STEPS env steps" >&2
-keep_going "$PYTHON" -m dqn_patrol.train -m variant=dqn env.segments=1 "${common[@]}" \
-    "train.max_env_steps=$ABLATION_MAX_ENV_STEPS" "hydra.sweep.dir=$SWEEP/segments1"
+if [[ "$BATCHED" == 1 && "$LAUNCHER" == joblib ]]; then
+    # Five batched jobs (one per group) on a few cores: run the ablation beside the variants, or it would run
+    # alone on one core after them.
+    ablation_rc=0
+    ablation &
+    ablation_pid=$!
+    keep_going variants
+    wait "$ablation_pid" || ablation_rc=$?
+    if [[ $ablation_rc -ne 0 && $status -eq 0 ]]; then status=$ablation_rc; fi
+else
+    keep_going variants
+    keep_going ablation
+fi
 echo "== training took $((SECONDS - start)) s (sweep status $status); aggregating into $OUT" >&2
 keep_going "$PYTHON" -m dqn_patrol.table2 "$SWEEP" --out "$OUT"
 echo "== done in $((SECONDS - start)) s" >&2

@@ -219,3 +219,34 @@ def test_multirun_on_a_launcher_then_aggregation(tmp_path: Path, launcher: str):
     assert {int(r["total_training_steps"]) for r in rows} == {(300 - 200) // 5}
     assert math.isfinite(float(rows[0]["final_loss"]))
     assert (out / "route.png").stat().st_size > 1000  # the changeable run's greedy patrol (Figure 9)
+
+
+HOW_RUN = ("job", "overrides", "note", "operation_time_s", "first_greedy_loop_time_s")  # differ by design
+
+
+def test_table2_script_batched_and_not_give_the_same_runs(tmp_path):
+    """experiments/table2.sh, tiny: BATCHED=1 (the default, ablation beside the variants) and BATCHED=0 train the
+    same 10 runs (every metric but the times), and each aggregation lists them all."""
+    rows = {}
+    for batched in ("1", "0"):
+        out = tmp_path / f"out{batched}"
+        env = {
+            "SEEDS": "2",
+            "BATCHED": batched,
+            "SWEEP": str(tmp_path / f"sweep{batched}"),
+            "OUT": str(out),
+            "MAX_ENV_STEPS": "700",
+            "ABLATION_MAX_ENV_STEPS": "500",
+            "PYTHON": PYTHON,
+            "PATH": "/usr/bin:/bin",
+        }
+        proc = subprocess.run(
+            ["bash", "experiments/table2.sh"], cwd=ROOT, env=env, capture_output=True, text=True, timeout=600
+        )
+        assert proc.returncode == 0, proc.stderr[-3000:]
+        assert "10 runs finished, 0 failed" in proc.stdout + proc.stderr
+        with (out / "runs.csv").open() as fh:
+            runs = sorted(csv.DictReader(fh), key=lambda r: (r["group"], r["seed"]))
+        rows[batched] = [{k: v for k, v in r.items() if k not in HOW_RUN} for r in runs]
+    assert len(rows["1"]) == 10 and {r["group"] for r in rows["1"]} >= {"mu05", "dqn, env.segments=1"}
+    assert rows["1"] == rows["0"]
