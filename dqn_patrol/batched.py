@@ -46,7 +46,7 @@ from dqn_patrol.agent import DQNAgent
 from dqn_patrol.checkpoint import CheckpointError
 from dqn_patrol.config import Config, validate
 from dqn_patrol.learner import StackedLearner, flush_denormals, greedy_actions
-from dqn_patrol.replay import Batch
+from dqn_patrol.replay import Batch, preallocate
 from dqn_patrol.schedule import mu_at
 from dqn_patrol.train import CHECKPOINT, METRICS, Trainer, TrainingError
 from dqn_patrol.vector_env import PatrolRingVectorEnv
@@ -68,11 +68,11 @@ class BatchedReplay:
     def __init__(self, num_agents: int, capacity: int, obs_dim: int) -> None:
         n, k = capacity, num_agents
         self.capacity = capacity
-        self.obs = np.zeros((n, k, obs_dim), dtype=np.float32)
-        self.next_obs = np.zeros((n, k, obs_dim), dtype=np.float32)
-        self.actions = np.zeros((n, k), dtype=np.int64)
-        self.rewards = np.zeros((n, k), dtype=np.float32)
-        self.terminated = np.zeros((n, k), dtype=bool)
+        self.obs = preallocate((n, k, obs_dim), np.float32)
+        self.next_obs = preallocate((n, k, obs_dim), np.float32)
+        self.actions = preallocate((n, k), np.int64)
+        self.rewards = preallocate((n, k), np.float32)
+        self.terminated = preallocate((n, k), bool)
         self.pos = 0
         self.size = 0
 

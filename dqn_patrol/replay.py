@@ -1,8 +1,8 @@
 """Replay memory D of capacity N (Algorithm 1, line 1), preallocated numpy arrays, uniform minibatches.
 
 Footprint: ``bytes_per_transition = 2 * obs_dim * 4 + 8 + 4 + 1`` (obs and next obs as float32, action as
-int64, reward as float32, terminal flag as bool); all of it is allocated up front so the memory use of a run
-is known at its start and never grows.
+int64, reward as float32, terminal flag as bool); all of it is allocated and committed up front
+(:func:`preallocate`), so the memory use of a run is known at its start and never grows.
 """
 
 from __future__ import annotations
@@ -10,6 +10,16 @@ from __future__ import annotations
 from typing import Any, NamedTuple
 
 import numpy as np
+
+
+def preallocate(shape: tuple[int, ...], dtype: type) -> np.ndarray:
+    """A zeroed array whose every page is committed now.
+
+    ``np.zeros`` only reserves address space; the OS then maps a page at its first write, which put ~50 µs of
+    page faults into each step of a K = 32 batch until the memory was full. Writing the zeros here commits the
+    whole footprint at construction: a memory that does not fit fails at the start, not hours into a run.
+    """
+    return np.full(shape, 0, dtype=dtype)
 
 
 class Batch(NamedTuple):
@@ -30,11 +40,11 @@ class ReplayMemory:
             raise ValueError(f"agent.memory_size={capacity}: must be >= 1")
         self.capacity = capacity
         self.rng = rng
-        self.obs = np.zeros((capacity, obs_dim), dtype=np.float32)
-        self.next_obs = np.zeros((capacity, obs_dim), dtype=np.float32)
-        self.actions = np.zeros(capacity, dtype=np.int64)
-        self.rewards = np.zeros(capacity, dtype=np.float32)
-        self.terminated = np.zeros(capacity, dtype=bool)
+        self.obs = preallocate((capacity, obs_dim), np.float32)
+        self.next_obs = preallocate((capacity, obs_dim), np.float32)
+        self.actions = preallocate((capacity,), np.int64)
+        self.rewards = preallocate((capacity,), np.float32)
+        self.terminated = preallocate((capacity,), bool)
         self.pos = 0  # next slot to write
         self.size = 0
 
