@@ -282,7 +282,7 @@ def batched(budget: Budget, tmp: Path) -> dict[str, Any]:
 
 def _batched_run(ms: list[dict[str, Any]], wall: float) -> dict[str, float]:
     total = sum(int(m["env_steps"]) for m in ms)
-    loop = max(float(m["operation_time_s"]) for m in ms)  # every seed's time runs from the batch's start
+    loop = sum(float(m["operation_time_s"]) for m in ms)  # each seed's share of the batch's wall time
     return {"agent_steps": total, "loop_s": loop, "wall_s": wall, "loop_sps": total / loop, "wall_sps": total / wall}
 
 
@@ -696,7 +696,7 @@ def report(res: dict[str, Any]) -> str:
         lines += [
             f"`python -m dqn_patrol.train train.num_seeds={bt['k']} train.max_env_steps={bt['steps']} "
             f"train.stop_on_loop=false`, {len(runs)} repeat(s), medians: aggregate "
-            f"**{fmt(agg)} env steps/s** (all {bt['k']} agents, loop time = the longest seed's operation_time_s), "
+            f"**{fmt(agg)} env steps/s** (all {bt['k']} agents; loop time = the sum of the seeds' operation_time_s, their shares of the batch's wall time), "
             f"{fmt(median([r['wall_sps'] for r in runs]))} over the whole process; "
             f"{agg / ours['loop_sps']:.1f}x one agent's {fmt(ours['loop_sps'])}.",
         ]
