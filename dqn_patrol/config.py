@@ -91,8 +91,11 @@ class TrainConfig:
     """Stop once the greedy policy patrols the whole loop; false runs the whole budget."""
     eval_every: int = 10
     """Episodes between greedy patrols that test for a completed loop."""
-    log_every: int = 50
-    """Learning steps between TensorBoard points (loss is averaged over them)."""
+    log_every: int = 200
+    """Learning steps between TensorBoard points, the means over them (default: one Target_net period).
+
+    Every step's loss is in losses.npy; TensorBoard's writer costs ~1-2 ms of the training loop per point
+    (make bench), which at 50 was ~10% of a run."""
     checkpoint_every: int | None = None
     """Environment steps between resumable checkpoints; null = only at the end."""
     progress: bool = True

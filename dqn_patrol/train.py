@@ -260,6 +260,7 @@ class Trainer:
                     break
             if t.checkpoint_every and p.env_steps % t.checkpoint_every == 0:
                 p.elapsed_s = time.perf_counter() - started
+                writer.flush()  # every point up to the checkpoint is on disk: a resumed run re-logs only later ones
                 self.save()
         p.elapsed_s = time.perf_counter() - started
 

@@ -20,7 +20,7 @@ from dqn_patrol.networks import QNetwork
 from dqn_patrol.replay import Batch
 from dqn_patrol.train import CHECKPOINT_FORMAT, TrainingError, train
 
-TINY = ["train.max_env_steps=700", "train.stop_on_loop=false", "train.progress=false"]
+TINY = ["train.max_env_steps=700", "train.stop_on_loop=false", "train.progress=false", "train.log_every=50"]
 TIMES = ("operation_time_s", "first_greedy_loop_time_s")  # wall seconds: the only keys a batch may change
 
 

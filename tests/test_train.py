@@ -36,7 +36,7 @@ def cli(module: str, *args: str, cwd: Path = ROOT) -> subprocess.CompletedProces
 
 def test_cli_smoke_run_writes_metrics_curves_and_checkpoint(tmp_path):
     run = tmp_path / "run"
-    proc = cli("dqn_patrol.train", "mu=0.5", *TINY, f"hydra.run.dir={run}")
+    proc = cli("dqn_patrol.train", "mu=0.5", *TINY, "train.log_every=50", f"hydra.run.dir={run}")
     assert proc.returncode == 0, proc.stderr
     metrics = json.loads((run / "metrics.json").read_text())
     assert set(metrics) >= METRIC_KEYS

@@ -696,7 +696,8 @@ def report(res: dict[str, Any]) -> str:
         lines += [
             f"`python -m dqn_patrol.train train.num_seeds={bt['k']} train.max_env_steps={bt['steps']} "
             f"train.stop_on_loop=false`, {len(runs)} repeat(s), medians: aggregate "
-            f"**{fmt(agg)} env steps/s** (all {bt['k']} agents; loop time = the sum of the seeds' operation_time_s, their shares of the batch's wall time), "
+            f"**{fmt(agg)} env steps/s** (all {bt['k']} agents; loop time = the sum of the seeds' "
+            "operation_time_s, their shares of the batch's wall time), "
             f"{fmt(median([r['wall_sps'] for r in runs]))} over the whole process; "
             f"{agg / ours['loop_sps']:.1f}x one agent's {fmt(ours['loop_sps'])}.",
         ]
