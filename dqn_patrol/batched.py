@@ -3,10 +3,11 @@
 Agent k is the single run with seed ``cfg.seed + k``: its own env, replay memory D, Eval_net, Target_net,
 optimizer state and random streams, initialised exactly as :class:`dqn_patrol.train.Trainer` initialises that
 run. What is shared is only the *arithmetic*: the K networks are one :class:`dqn_patrol.learner.StackedLearner`
-(the single run's learner is the same class with K = 1), the K replay memories are one array per field, and
-one optimizer step updates all K agents' flat buffer at once. Nothing one agent computes reads another agent's
-numbers, so agent k's losses, metrics and weights are those of its single run (tests/test_batched.py checks
-them bit for bit).
+(the single run's learner is the same class with K = 1), the K envs are one
+:class:`dqn_patrol.vector_env.PatrolRingVectorEnv` (each row exactly its seed's env), the K replay memories are
+one array per field, and one optimizer step updates all K agents' flat buffer at once. Nothing one agent
+computes reads another agent's numbers, so agent k's losses, metrics and weights are those of its single run
+(tests/test_batched.py checks them bit for bit, and all 50 runs of Table 2 agree with their single runs).
 
 Each seed is written as a run of its own into ``run_dir / f"seed{seed}"``: ``metrics.json`` (the keys of
 ``Trainer.metrics()``), ``losses.npy``, TensorBoard events under ``tb/`` (the single run's tags) and a

@@ -798,12 +798,14 @@ def report(res: dict[str, Any]) -> str:
     )
     lines += [
         "",
-        "Overhead of TensorBoard logging, four ways:",
+        "Overhead of TensorBoard logging, five ways:",
         "",
         f"- loop wall time, default vs off, medians: **{wall_overhead:+.1f}%** (per repeat: "
         + ", ".join(f"{d:+.1f}%" for d in diffs)
         + f"; median of these paired differences {median(diffs):+.1f}%);",
         f"- the same, best repeat of each: **{best_overhead:+.1f}%**;",
+        f"- process CPU time (user + sys, all threads, set-up included), default vs off, medians: "
+        f"**{pct(ours['cpu_s'], off['cpu_s']):+.1f}%**;",
         f"- direct timing of `Trainer._log_learn` in the run of section 4: **{direct_overhead:.1f}%** of the rest "
         f"of the loop ({direct['parts'][LOGGING] * 1e3:.0f} ms in {d_loop:.2f} s);",
         f"- a micro-benchmark of one log point (7 `add_scalar` calls, {lp['points']:,} points, process CPU time "
