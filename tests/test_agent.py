@@ -154,3 +154,20 @@ def test_numpy_update_is_autograds():
         for p, q in zip(fast.eval_net.parameters(), ref.eval_net.parameters(), strict=True):
             torch.testing.assert_close(p.detach(), q.detach(), rtol=1e-4, atol=1e-5)
         assert ref.state_dict()["optimizer"]["param_groups"] == fast.state_dict()["optimizer"]["param_groups"]
+
+
+def test_a_checkpoint_moves_between_the_numpy_and_the_autograd_paths():
+    """The CPU path saves torch.optim's format: the autograd path (used on CUDA) resumes it, and back."""
+    for optimizer in ("rmsprop", "adam"):
+        fast = make_agent(optimizer=optimizer)
+        for step in range(5):
+            fast.learn(batch(16, seed=step))
+        ref = make_agent(optimizer=optimizer, autograd=True)
+        ref.load_state_dict(fast.state_dict())
+        back = make_agent(optimizer=optimizer)
+        back.load_state_dict(ref.state_dict())
+        for step in range(5, 9):
+            b = batch(16, seed=step)
+            loss = fast.learn(b)
+            assert ref.learn(b) == pytest.approx(loss, rel=1e-4) and back.learn(b) == loss
+        assert ref.learn_steps == fast.learn_steps == back.learn_steps == 9

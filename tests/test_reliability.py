@@ -218,3 +218,15 @@ def test_one_failing_job_of_a_multirun_does_not_lose_the_others(tmp_path, lrs, g
     assert "agent.lr=-1.0: must be a positive number" in proc.stderr
     assert (sweep / good / "metrics.json").is_file()  # ...and the good job's results are there
     assert not (sweep / bad / "metrics.json").exists()
+
+
+def test_batched_mode_on_cuda_is_refused_in_one_line(monkeypatch):
+    """num_seeds > 1 runs the numpy learner: with device=cuda (as if a GPU existed) it names the key."""
+    import torch
+
+    from dqn_patrol.config import ConfigError, validate
+
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: True)
+    validate(compose_config(["device=cuda"]))  # a single run may use the GPU
+    with pytest.raises(ConfigError, match=r"^train\.num_seeds=4: K > 1 runs on device=cpu only$"):
+        validate(compose_config(["device=cuda", "train.num_seeds=4"]))
