@@ -28,8 +28,11 @@ was charged up to its stop (to its first completed greedy patrol), so the seeds'
 wall time, and a seed that trains twice as many steps as another is charged about twice as much. It is the
 cost of the seed's run in batched mode, lower than its single run's time by the batch's speed-up.
 
-Not resumable. Batched runs are restarted, not resumed: ``train.checkpoint_every`` is ignored, and a seed
-directory that already holds results is refused (delete it or use a new run dir).
+Not resumable, but finished runs are kept. A batch writes no checkpoint before a seed stops
+(``train.checkpoint_every`` is ignored). Started again on the same run dir, :func:`train_batched` reports the
+seeds whose run finished (as the single run does: their checkpoint is marked finished and its config must be
+this one) and trains the others together; a seed directory holding an unfinished run is refused (delete it or
+use a new run dir).
 """
 
 from __future__ import annotations
@@ -44,7 +47,7 @@ from typing import Any
 import numpy as np
 
 from dqn_patrol.agent import DQNAgent
-from dqn_patrol.checkpoint import CheckpointError
+from dqn_patrol.checkpoint import CheckpointError, load_checkpoint
 from dqn_patrol.config import Config, validate
 from dqn_patrol.learner import StackedLearner, flush_denormals, greedy_actions
 from dqn_patrol.replay import Batch, preallocate
@@ -152,16 +155,16 @@ class SeedAgent:
 class BatchedTrainer:
     """K runs of Algorithm 1 in lockstep; :meth:`run` trains them and returns each seed's metrics."""
 
-    def __init__(self, cfg: Config, run_dir: Path) -> None:
+    def __init__(self, cfg: Config, run_dir: Path, seeds: Sequence[int] | None = None) -> None:
         validate(cfg)
         self.cfg, self.run_dir = cfg, run_dir
-        seeds = [cfg.seed + k for k in range(cfg.train.num_seeds)]
+        seeds = list(seeds) if seeds is not None else batch_seeds(cfg)
         self.seed_dirs = [run_dir / f"seed{s}" for s in seeds]
         for d in self.seed_dirs:
             if (d / CHECKPOINT).exists() or (d / METRICS).exists():
                 raise CheckpointError(
-                    f"{d} already holds results: batched runs are restarted, not resumed; "
-                    "delete the seed directories or use a new run dir"
+                    f"{d} holds an unfinished run: batched runs are restarted, not resumed; "
+                    "delete the seed directory or use a new run dir"
                 )
         if cfg.train.checkpoint_every:
             print("train.checkpoint_every is ignored by batched runs (they are not resumable)", file=sys.stderr)
@@ -356,10 +359,26 @@ class BatchedTrainer:
         return tqdm(total=self.cfg.train.max_env_steps, unit="step", desc=f"train x{len(self.active)}")
 
 
-def train_batched(cfg: Config, run_dir: Path) -> list[dict[str, Any]]:
-    """Train seeds ``cfg.seed .. cfg.seed + num_seeds - 1`` in lockstep; seed s goes to ``run_dir / f"seed{s}"``.
+def batch_seeds(cfg: Config) -> list[int]:
+    """The seeds of a batch: ``cfg.seed .. cfg.seed + train.num_seeds - 1``."""
+    return [cfg.seed + k for k in range(cfg.train.num_seeds)]
 
-    Returns the metrics of every seed in seed order (each also written to its ``metrics.json``).
+
+def train_batched(cfg: Config, run_dir: Path) -> list[dict[str, Any]]:
+    """Train the seeds of ``cfg`` in lockstep; seed s goes to ``run_dir / f"seed{s}"``.
+
+    Seeds whose run already finished there are reported, not retrained (``Trainer.run`` checks their config);
+    the others train as one batch. Returns the metrics of every seed in seed order (each also in its
+    ``metrics.json``).
     """
     run_dir.mkdir(parents=True, exist_ok=True)
-    return BatchedTrainer(cfg, run_dir).run()
+    seeds = batch_seeds(cfg)
+    results: dict[int, dict[str, Any]] = {}
+    for s in seeds:
+        d = run_dir / f"seed{s}"
+        if (d / CHECKPOINT).exists() and load_checkpoint(d / CHECKPOINT).get("finished"):
+            results[s] = Trainer(dataclasses.replace(cfg, seed=s), d).run()  # "run already finished"
+    todo = [s for s in seeds if s not in results]
+    if todo:
+        results.update(zip(todo, BatchedTrainer(cfg, run_dir, todo).run(), strict=True))
+    return [results[s] for s in seeds]

@@ -546,7 +546,9 @@ def table2_markdown(
         "",
         f"Sweep `{sweep}`: {len(finished)} runs finished, {len(failed)} failed.",
         f"Cells: mean [95% percentile bootstrap interval, {resamples} resamples, seed {seed}] (runs with a value /"
-        " finished runs). Paper rows are Table 2 of Zheng et al. (2022).",
+        " finished runs). Paper rows are Table 2 of Zheng et al. (2022). Operation time: a run's own wall time, or"
+        " in a batched job (`train.num_seeds`) the seed's share of the batch's wall time (README, note 12); neither"
+        " is comparable with the paper's seconds.",
         "",
         "| | " + " | ".join(groups) + " |",
         "|---|" + "---|" * len(groups),

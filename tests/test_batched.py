@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -194,7 +195,13 @@ def test_seed_dirs_hold_a_run_each_that_evaluate_loads(tmp_path):
         assert [e.step for e in acc.Scalars("train/loss")] == [50, 100]
     assert evaluate(tmp_path / "seed1")["segments"] == 16
     assert (tmp_path / "seed1" / "route.png").is_file()
-    with pytest.raises(CheckpointError, match="restarted, not resumed"):
+    # Started again: finished seeds are reported, not retrained; a missing seed trains alone, as before.
+    assert train_batched(cfg, tmp_path) == metrics
+    shutil.rmtree(tmp_path / "seed1")
+    again = train_batched(cfg, tmp_path)
+    assert again[0] == metrics[0] and without_times(again[1]) == without_times(metrics[1])
+    (tmp_path / "seed1" / "checkpoint.pt").unlink()  # metrics.json without a finished run
+    with pytest.raises(CheckpointError, match="unfinished run: batched runs are restarted, not resumed"):
         train_batched(cfg, tmp_path)
 
 
