@@ -14,7 +14,7 @@
 #   MAX_ENV_STEPS [60000]          env-step budget of a Table 2 run (mu = 0.5 rarely stops on its own)
 #   ABLATION_MAX_ENV_STEPS [30000] env-step budget of an env.segments=1 run
 #   BATCHED [1]                    1: each group's seeds train in lockstep in one process (train.num_seeds;
-#                                  the same runs bit for bit, 55 s instead of 78 s for 10 seeds on 2 cores), a
+#                                  the same runs bit for bit, 52 s instead of 78 s for 10 seeds on 2 cores), a
 #                                  seed's operation_time_s being its share of the batch's wall time; 0: one
 #                                  process per run (operation_time_s = the run's own wall time)
 #   PYTHON [.venv/bin/python]
