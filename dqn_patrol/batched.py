@@ -50,9 +50,9 @@ from dqn_patrol.agent import DQNAgent
 from dqn_patrol.checkpoint import CheckpointError, load_checkpoint
 from dqn_patrol.config import Config, validate
 from dqn_patrol.learner import StackedLearner, flush_denormals, greedy_actions
-from dqn_patrol.replay import Batch, preallocate
+from dqn_patrol.replay import FIELDS, Batch, preallocate
 from dqn_patrol.schedule import mu_at
-from dqn_patrol.train import CHECKPOINT, METRICS, Trainer, TrainingError
+from dqn_patrol.train import CHECKPOINT, METRICS, Trainer, TrainingError, make_env
 from dqn_patrol.vector_env import PatrolRingVectorEnv
 
 DIVERGED = "loss_not_finite"  # a stop reason that writes no results and fails the batch at its end
@@ -107,11 +107,9 @@ class BatchedReplay:
             self.obs[idx, a], self.actions[idx, a], self.rewards[idx, a], self.next_obs[idx, a], self.terminated[idx, a]
         )
 
-    def state_dict(self, agent: int) -> dict[str, Any]:
-        """Agent ``agent``'s memory in ``ReplayMemory.state_dict()``'s format."""
-        n = self.size
-        keys = ("obs", "next_obs", "actions", "rewards", "terminated")
-        return {**{key: getattr(self, key)[:n, agent] for key in keys}, "pos": self.pos, "size": n}
+    def storage(self, agent: int) -> dict[str, np.ndarray]:
+        """Agent ``agent``'s column of every array: the storage of its seed's own ``ReplayMemory`` (views)."""
+        return {key: getattr(self, key)[:, agent] for key in FIELDS}
 
 
 # ------------------------------------------------------------------------------------------- seeds
@@ -168,10 +166,13 @@ class BatchedTrainer:
                 )
         if cfg.train.checkpoint_every:
             print("train.checkpoint_every is ignored by batched runs (they are not resumable)", file=sys.stderr)
+        self.replay = BatchedReplay(len(seeds), cfg.agent.memory_size, make_env(cfg).obs_dim)
         # Each seed's own Trainer builds its env, eval env, memory generator, exploration generator and
-        # Eval_net exactly as the single run with that seed would (torch.manual_seed(seed) first).
+        # Eval_net exactly as the single run with that seed would (torch.manual_seed(seed) first); its replay
+        # memory is its column of the batch's arrays, so at its stop the memory is already in place.
         self.trainers = [
-            Trainer(dataclasses.replace(cfg, seed=s), d) for s, d in zip(seeds, self.seed_dirs, strict=True)
+            Trainer(dataclasses.replace(cfg, seed=s), d, replay_storage=self.replay.storage(k))
+            for k, (s, d) in enumerate(zip(seeds, self.seed_dirs, strict=True))
         ]
         agents = [t.agent for t in self.trainers]
         a = cfg.agent
@@ -188,8 +189,6 @@ class BatchedTrainer:
         # The envs are stepped as one PatrolRingVectorEnv, built from the seeds' own envs when training starts
         # (the greedy patrols run on each seed's own eval env, as in its single run).
         self.envs: PatrolRingVectorEnv | None = None
-        obs_dim = self.trainers[0].memory.obs.shape[1]  # the Trainer sized it from the env
-        self.replay = BatchedReplay(len(seeds), cfg.agent.memory_size, obs_dim)
         self.active = list(range(len(seeds)))  # seed indices still training; batch row j holds active[j]
         self.results: list[dict[str, Any] | None] = [None] * len(seeds)
         self.writers: list[Any] = []
@@ -339,9 +338,7 @@ class BatchedTrainer:
             tr.progress.elapsed_s = self.charged[k]
             if self.envs is not None:
                 self.envs.write_state(j, tr.env)  # the env as the single run leaves it
-            memory = tr.memory.state_dict()  # the memory's own keys (its generator state), then its contents
-            memory.update(self.replay.state_dict(k))
-            tr.memory.load_state_dict(memory)
+            tr.memory.pos, tr.memory.size = self.replay.pos, self.replay.size  # its contents are its column
             self.results[k] = tr._finish()  # metrics.json, losses.npy and checkpoint.pt, as the single run
             self.writers[k].close()
         keep = [j for j in range(len(self.active)) if j not in stops]

@@ -7,6 +7,7 @@ int64, reward as float32, terminal flag as bool); all of it is allocated and com
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -32,19 +33,38 @@ class Batch(NamedTuple):
     terminated: np.ndarray  # (B,) bool: a real terminal; truncation is not one and stays False
 
 
-class ReplayMemory:
-    """A ring buffer: once full, each new transition overwrites the oldest."""
+FIELDS = ("obs", "next_obs", "actions", "rewards", "terminated")
 
-    def __init__(self, capacity: int, obs_dim: int, rng: np.random.Generator) -> None:
+
+class ReplayMemory:
+    """A ring buffer: once full, each new transition overwrites the oldest.
+
+    ``storage`` (one array per field of :data:`FIELDS`, ``capacity`` rows each) makes the memory use arrays that
+    exist already instead of allocating its own: a batch of seeds keeps all their memories in one array per
+    field, and each seed's ReplayMemory is a view of its column there.
+    """
+
+    def __init__(
+        self,
+        capacity: int,
+        obs_dim: int,
+        rng: np.random.Generator,
+        *,
+        storage: Mapping[str, np.ndarray] | None = None,
+    ) -> None:
         if capacity < 1:
             raise ValueError(f"agent.memory_size={capacity}: must be >= 1")
         self.capacity = capacity
         self.rng = rng
-        self.obs = preallocate((capacity, obs_dim), np.float32)
-        self.next_obs = preallocate((capacity, obs_dim), np.float32)
-        self.actions = preallocate((capacity,), np.int64)
-        self.rewards = preallocate((capacity,), np.float32)
-        self.terminated = preallocate((capacity,), bool)
+        if storage is None:
+            storage = {
+                "obs": preallocate((capacity, obs_dim), np.float32),
+                "next_obs": preallocate((capacity, obs_dim), np.float32),
+                "actions": preallocate((capacity,), np.int64),
+                "rewards": preallocate((capacity,), np.float32),
+                "terminated": preallocate((capacity,), bool),
+            }
+        self.obs, self.next_obs, self.actions, self.rewards, self.terminated = (storage[k] for k in FIELDS)
         self.pos = 0  # next slot to write
         self.size = 0
 
@@ -93,7 +113,7 @@ class ReplayMemory:
         n = int(state["size"])
         if n > self.capacity or state["obs"].shape[1:] != self.obs.shape[1:]:
             raise ValueError("replay memory state does not fit this memory's capacity or observation size")
-        for key in ("obs", "next_obs", "actions", "rewards", "terminated"):
+        for key in FIELDS:
             getattr(self, key)[:n] = state[key]
         self.pos, self.size = int(state["pos"]), n
         self.rng.bit_generator.state = state["rng"]

@@ -10,6 +10,7 @@ from __future__ import annotations
 import math
 import sys
 import time
+from collections.abc import Mapping
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -124,7 +125,8 @@ def _config_mismatch(saved: dict[str, Any], current: dict[str, Any]) -> str | No
 class Trainer:
     """Everything one training run holds; :meth:`run` is the loop of Algorithm 1."""
 
-    def __init__(self, cfg: Config, run_dir: Path) -> None:
+    def __init__(self, cfg: Config, run_dir: Path, *, replay_storage: Mapping[str, np.ndarray] | None = None) -> None:
+        """``replay_storage``: arrays for the replay memory to use instead of its own (a batch's column)."""
         validate(cfg)
         self.cfg, self.run_dir = cfg, run_dir
         torch.set_num_threads(1)  # a tiny network: threads only add overhead and nondeterminism
@@ -132,7 +134,8 @@ class Trainer:
         self.env = make_env(cfg)
         self.eval_env = make_env(cfg)  # greedy patrols run here, never disturbing the training curriculum
         replay_rng, explore_rng = seeded_generators(cfg.seed)
-        self.memory = ReplayMemory(cfg.agent.memory_size, self.env.obs_dim, replay_rng)  # D with capacity N
+        # D with capacity N
+        self.memory = ReplayMemory(cfg.agent.memory_size, self.env.obs_dim, replay_rng, storage=replay_storage)
         self.agent = make_agent(cfg, self.env, explore_rng)
         self.progress = Progress()
         self.env.mu = self.current_mu()

@@ -129,7 +129,7 @@ def test_replay_memories_are_kept_apart():
         np.testing.assert_array_equal(batch.rewards[k], 10 * k + batch.obs[k, :, 0])
     # agent k draws its indices with the call ReplayMemory.sample makes on its generator
     expected = np.random.default_rng(2).integers(0, 4, size=16)
-    np.testing.assert_array_equal(replay.state_dict(2)["obs"][expected], batch.obs[2])
+    np.testing.assert_array_equal(replay.storage(2)["obs"][expected], batch.obs[2])
 
 
 # ------------------------------------------------------------------------------------------- runs
