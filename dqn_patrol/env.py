@@ -93,6 +93,7 @@ class PatrolRingEnv(gym.Env[np.ndarray, np.int64]):
         self._pad_walls = np.pad(self.pmap.grid, view_size // 2, constant_values=1).astype(np.float32)
         self.observation_space = gym.spaces.Box(-1.0, 1.0, shape=(obs_dim,), dtype=np.float32)
         self.action_space = gym.spaces.Discrete(self.n_actions)
+        self._canonical = False  # no memo yet (see _refresh_grid)
         self._restart_patrol()
 
     # ------------------------------------------------------------------------------------------ state
@@ -124,7 +125,7 @@ class PatrolRingEnv(gym.Env[np.ndarray, np.int64]):
         return len(self.route.targets)
 
     def _restart_patrol(self) -> None:
-        if not getattr(self, "_canonical", False):  # the first start, or the first restart after a loaded state
+        if not self._canonical:  # the first start, or the first restart after a loaded state
             self._memo: dict[int, tuple[np.ndarray, np.ndarray, dict[Cell, np.ndarray]]] = {}
             self._canonical = True
         self.segment = 0

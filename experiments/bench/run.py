@@ -330,24 +330,21 @@ GLUE = "learn()'s own Python (K = 1 views, errstate)"
 LEARN_PARTS = (TARGET_FORWARD, TD, EVAL_FORWARD, GRADIENT, OPT_STEP, SYNC, GLUE)
 
 
+# (file, function or None for any, component) for the functions the training loop calls directly.
+LOOP_CALLS: tuple[tuple[str, str | None, str], ...] = (
+    ("dqn_patrol/env.py", None, ENV),
+    ("dqn_patrol/agent.py", "act", ACT),
+    ("dqn_patrol/agent.py", "learn", LEARN),
+    ("dqn_patrol/replay.py", "add", REPLAY_ADD),
+    ("dqn_patrol/replay.py", "sample", REPLAY_SAMPLE),
+    ("dqn_patrol/train.py", "_log_learn", LOGGING),
+    ("dqn_patrol/train.py", "_greedy_check", GREEDY_CHECKS),
+    ("dqn_patrol/train.py", "save", CHECKPOINTS),
+)
+
+
 def _loop_component(func: FuncKey) -> str:
-    if _is(func, "dqn_patrol/env.py"):
-        return ENV
-    if _is(func, "dqn_patrol/agent.py", "act"):
-        return ACT
-    if _is(func, "dqn_patrol/agent.py", "learn"):
-        return LEARN
-    if _is(func, "dqn_patrol/replay.py", "add"):
-        return REPLAY_ADD
-    if _is(func, "dqn_patrol/replay.py", "sample"):
-        return REPLAY_SAMPLE
-    if _is(func, "dqn_patrol/train.py", "_log_learn"):
-        return LOGGING
-    if _is(func, "dqn_patrol/train.py", "_greedy_check"):
-        return GREEDY_CHECKS
-    if _is(func, "dqn_patrol/train.py", "save"):
-        return CHECKPOINTS
-    return OTHER
+    return next((part for path, name, part in LOOP_CALLS if _is(func, path, name)), OTHER)
 
 
 def learn_breakdown(stats: dict[FuncKey, Any], agent_learn: FuncKey) -> dict[str, float]:
