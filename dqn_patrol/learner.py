@@ -118,10 +118,6 @@ class StackedLearner:
         self.target_layers = self.layout.views(self.target)
         self.grad_layers = self.layout.views(self.grads)
 
-    @property
-    def num_agents(self) -> int:
-        return self.layout.k
-
     # ---------------------------------------------------------------------------------------- acting
 
     def greedy(self, obs: np.ndarray) -> np.ndarray:

@@ -38,7 +38,6 @@ FLOAT32_TINY = float(np.finfo(np.float32).tiny)
 class Optimizer:
     """A step count and named state buffers, each shaped like the flat parameter buffer."""
 
-    name = ""
     buffers: tuple[str, ...] = ()  # the state's names, as torch.optim calls them
 
     def __init__(self, lr: float, size: int) -> None:
@@ -60,8 +59,6 @@ class Optimizer:
 
 
 class SGD(Optimizer):
-    name = "sgd"
-
     def step(self, params: np.ndarray, grads: np.ndarray) -> None:
         self.steps += 1
         torch.from_numpy(params).add_(torch.from_numpy(grads), alpha=-self.lr)  # eq. (6)
@@ -71,7 +68,6 @@ class SGD(Optimizer):
 
 
 class RMSprop(Optimizer):
-    name = "rmsprop"
     buffers = ("square_avg",)
     alpha, eps = RMSPROP_ALPHA, 1e-8
 
@@ -87,7 +83,6 @@ class RMSprop(Optimizer):
 
 
 class Adam(Optimizer):
-    name = "adam"
     buffers = ("exp_avg", "exp_avg_sq")
     beta1, beta2, eps = 0.9, 0.999, 1e-8
 
