@@ -50,7 +50,7 @@ from dqn_patrol.agent import DQNAgent
 from dqn_patrol.checkpoint import CheckpointError, load_checkpoint
 from dqn_patrol.config import Config, validate
 from dqn_patrol.learner import StackedLearner, flush_denormals, greedy_actions
-from dqn_patrol.replay import FIELDS, Batch, preallocate
+from dqn_patrol.replay import Batch, field_views, preallocate, row_width, sample_indices, unpack
 from dqn_patrol.schedule import mu_at
 from dqn_patrol.train import CHECKPOINT, METRICS, Trainer, TrainingError, make_env
 from dqn_patrol.vector_env import PatrolRingVectorEnv
@@ -61,22 +61,18 @@ DIVERGED = "loss_not_finite"  # a stop reason that writes no results and fails t
 
 
 class BatchedReplay:
-    """K replay memories D (Algorithm 1, line 1), preallocated, slot-major: ``obs[slot, agent]`` is (N, K, obs_dim).
+    """K replay memories D (Algorithm 1, line 1), preallocated, slot-major: ``rows[slot, agent]`` (N, K, row_width).
 
-    The agents write in lockstep, so one write position and one size serve all of them, and one step's K
-    transitions land side by side (one contiguous write per array). Sampling draws each agent's indices from
-    that agent's own generator with the call ``ReplayMemory.sample`` makes, so agent k sees the minibatches of
-    its single run.
+    Rows are laid out as in :class:`dqn_patrol.replay.ReplayMemory`. The agents write in lockstep, so one write
+    position and one size serve all of them, and one step's K transitions land side by side. Sampling draws each
+    agent's uniforms from that agent's own generator with the call ``ReplayMemory.sample`` makes, so agent k sees
+    the minibatches of its single run, and gathers all K minibatches at once.
     """
 
     def __init__(self, num_agents: int, capacity: int, obs_dim: int) -> None:
-        n, k = capacity, num_agents
-        self.capacity = capacity
-        self.obs = preallocate((n, k, obs_dim), np.float32)
-        self.next_obs = preallocate((n, k, obs_dim), np.float32)
-        self.actions = preallocate((n, k), np.int64)
-        self.rewards = preallocate((n, k), np.float32)
-        self.terminated = preallocate((n, k), bool)
+        self.capacity, self.obs_dim = capacity, obs_dim
+        self.rows = preallocate((capacity, num_agents, row_width(obs_dim)), np.float32)
+        self.fields = field_views(self.rows, obs_dim)
         self.pos = 0
         self.size = 0
 
@@ -90,26 +86,23 @@ class BatchedReplay:
         terminated: np.ndarray,
     ) -> None:
         """Store one transition (s_t, a_t, r_t, s_{t+1}) for each of ``agents`` (indices, in row order)."""
-        i = self.pos
-        self.obs[i, agents] = obs
-        self.actions[i, agents] = actions
-        self.rewards[i, agents] = rewards
-        self.next_obs[i, agents] = next_obs
-        self.terminated[i, agents] = terminated
+        i, f = self.pos, self.fields
+        f["obs"][i, agents] = obs
+        f["actions"][i, agents] = actions
+        f["rewards"][i, agents] = rewards
+        f["next_obs"][i, agents] = next_obs
+        f["terminated"][i, agents] = terminated
         self.pos = (i + 1) % self.capacity
         self.size = min(self.size + 1, self.capacity)
 
     def sample(self, agents: np.ndarray, rngs: Sequence[np.random.Generator], batch_size: int) -> Batch:
         """A minibatch for each of ``agents``: a Batch whose arrays have a leading agent axis, (K, B, ...)."""
-        idx = np.stack([rng.integers(0, self.size, size=batch_size) for rng in rngs])  # each agent's own draw
-        a = agents[:, None]
-        return Batch(
-            self.obs[idx, a], self.actions[idx, a], self.rewards[idx, a], self.next_obs[idx, a], self.terminated[idx, a]
-        )
+        uniform = np.stack([rng.random(batch_size) for rng in rngs])  # each agent's own draw
+        return unpack(self.rows[sample_indices(uniform, self.size), agents[:, None]], self.obs_dim)
 
-    def storage(self, agent: int) -> dict[str, np.ndarray]:
-        """Agent ``agent``'s column of every array: the storage of its seed's own ``ReplayMemory`` (views)."""
-        return {key: getattr(self, key)[:, agent] for key in FIELDS}
+    def storage(self, agent: int) -> np.ndarray:
+        """Agent ``agent``'s column, (N, row_width): the storage of its seed's own ``ReplayMemory`` (a view)."""
+        return self.rows[:, agent]
 
 
 # ------------------------------------------------------------------------------------------- seeds

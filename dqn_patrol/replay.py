@@ -1,7 +1,12 @@
-"""Replay memory D of capacity N (Algorithm 1, line 1), preallocated numpy arrays, uniform minibatches.
+"""Replay memory D of capacity N (Algorithm 1, line 1): one preallocated row per transition, uniform minibatches.
 
-Footprint: ``bytes_per_transition = 2 * obs_dim * 4 + 8 + 4 + 1`` (obs and next obs as float32, action as
-int64, reward as float32, terminal flag as bool); all of it is allocated and committed up front
+A transition (s_t, a_t, r_t, s_{t+1}, terminal) is stored as one float32 row
+
+    [ s_t (obs_dim) | s_{t+1} (obs_dim) | a_t | r_t | terminal ]
+
+so a minibatch is a single gather of B contiguous rows (one memory access each) rather than one per field; the
+action (an index < 2^24) and the terminal flag (0 or 1) are exact in float32 and come back as int64 and bool.
+Footprint: ``bytes_per_transition = 4 * (2 * obs_dim + 3)``; all of it is allocated and committed up front
 (:func:`preallocate`), so the memory use of a run is known at its start and never grows.
 """
 
@@ -36,45 +41,64 @@ class Batch(NamedTuple):
 FIELDS = ("obs", "next_obs", "actions", "rewards", "terminated")
 
 
+def row_width(obs_dim: int) -> int:
+    """Floats in one stored transition: s_t, s_{t+1}, a_t, r_t, terminal."""
+    return 2 * obs_dim + 3
+
+
+def field_views(rows: np.ndarray, obs_dim: int) -> dict[str, np.ndarray]:
+    """Each field of transitions ``rows`` (..., row_width) as a view: obs (..., obs_dim), actions (...), etc."""
+    d = obs_dim
+    return {
+        "obs": rows[..., :d],
+        "next_obs": rows[..., d : 2 * d],
+        "actions": rows[..., 2 * d],
+        "rewards": rows[..., 2 * d + 1],
+        "terminated": rows[..., 2 * d + 2],
+    }
+
+
+def unpack(rows: np.ndarray, obs_dim: int) -> Batch:
+    """A Batch of the gathered transitions ``rows`` (..., row_width): views, with actions and flags converted."""
+    f = field_views(rows, obs_dim)
+    return Batch(f["obs"], f["actions"].astype(np.int64), f["rewards"], f["next_obs"], f["terminated"] != 0)
+
+
+def sample_indices(uniform: np.ndarray, size: int) -> np.ndarray:
+    """Slots floor(u * size) for uniforms u in [0, 1): uniform over the ``size`` filled slots, with replacement.
+
+    A float64 u has 53 random bits, so the bias of the floor is below size / 2^53. Drawing uniforms rather than
+    calling ``Generator.integers`` (7 µs a call) lets a batch of K memories draw with one cheap call each.
+    """
+    return (uniform * size).astype(np.intp)
+
+
 class ReplayMemory:
     """A ring buffer: once full, each new transition overwrites the oldest.
 
-    ``storage`` (one array per field of :data:`FIELDS`, ``capacity`` rows each) makes the memory use arrays that
-    exist already instead of allocating its own: a batch of seeds keeps all their memories in one array per
-    field, and each seed's ReplayMemory is a view of its column there.
+    ``storage`` (a (capacity, row_width) float32 array, rows may be strided) makes the memory use an array that
+    exists already instead of allocating its own: a batch of seeds keeps all their memories in one array, and
+    each seed's ReplayMemory is a view of its column there.
     """
 
-    def __init__(
-        self,
-        capacity: int,
-        obs_dim: int,
-        rng: np.random.Generator,
-        *,
-        storage: Mapping[str, np.ndarray] | None = None,
-    ) -> None:
+    def __init__(self, capacity: int, obs_dim: int, rng: np.random.Generator, *, storage: np.ndarray | None = None):
         if capacity < 1:
             raise ValueError(f"agent.memory_size={capacity}: must be >= 1")
-        self.capacity = capacity
+        self.capacity, self.obs_dim = capacity, obs_dim
         self.rng = rng
-        if storage is None:
-            storage = {
-                "obs": preallocate((capacity, obs_dim), np.float32),
-                "next_obs": preallocate((capacity, obs_dim), np.float32),
-                "actions": preallocate((capacity,), np.int64),
-                "rewards": preallocate((capacity,), np.float32),
-                "terminated": preallocate((capacity,), bool),
-            }
-        self.obs, self.next_obs, self.actions, self.rewards, self.terminated = (storage[k] for k in FIELDS)
+        self.rows = preallocate((capacity, row_width(obs_dim)), np.float32) if storage is None else storage
+        f = field_views(self.rows, obs_dim)  # each field's column, for writing and inspection
+        self.obs, self.next_obs, self.actions, self.rewards, self.terminated = (f[k] for k in FIELDS)
         self.pos = 0  # next slot to write
         self.size = 0
 
     @staticmethod
     def bytes_per_transition(obs_dim: int) -> int:
-        return 2 * obs_dim * 4 + 8 + 4 + 1
+        return 4 * row_width(obs_dim)
 
     @property
     def nbytes(self) -> int:
-        return sum(a.nbytes for a in (self.obs, self.next_obs, self.actions, self.rewards, self.terminated))
+        return self.capacity * self.bytes_per_transition(self.obs_dim)
 
     def __len__(self) -> int:
         return self.size
@@ -93,23 +117,20 @@ class ReplayMemory:
         """Uniform sampling with replacement from the filled part of D."""
         if self.size == 0:
             raise ValueError("cannot sample from an empty replay memory")
-        idx = self.rng.integers(0, self.size, size=batch_size)
-        return Batch(self.obs[idx], self.actions[idx], self.rewards[idx], self.next_obs[idx], self.terminated[idx])
+        idx = sample_indices(self.rng.random(batch_size), self.size)
+        return unpack(self.rows[idx], self.obs_dim)
 
     def state_dict(self) -> dict[str, Any]:
         n = self.size
+        held = unpack(self.rows[:n], self.obs_dim)  # the fields in their own dtypes (checkpoint format 1)
         return {
-            "obs": self.obs[:n].copy(),
-            "next_obs": self.next_obs[:n].copy(),
-            "actions": self.actions[:n].copy(),
-            "rewards": self.rewards[:n].copy(),
-            "terminated": self.terminated[:n].copy(),
+            **{key: np.array(getattr(held, key)) for key in FIELDS},
             "pos": self.pos,
             "size": n,
             "rng": self.rng.bit_generator.state,
         }
 
-    def load_state_dict(self, state: dict[str, Any]) -> None:
+    def load_state_dict(self, state: Mapping[str, Any]) -> None:
         n = int(state["size"])
         if n > self.capacity or state["obs"].shape[1:] != self.obs.shape[1:]:
             raise ValueError("replay memory state does not fit this memory's capacity or observation size")

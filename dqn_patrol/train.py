@@ -10,7 +10,6 @@ from __future__ import annotations
 import math
 import sys
 import time
-from collections.abc import Mapping
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -125,8 +124,8 @@ def _config_mismatch(saved: dict[str, Any], current: dict[str, Any]) -> str | No
 class Trainer:
     """Everything one training run holds; :meth:`run` is the loop of Algorithm 1."""
 
-    def __init__(self, cfg: Config, run_dir: Path, *, replay_storage: Mapping[str, np.ndarray] | None = None) -> None:
-        """``replay_storage``: arrays for the replay memory to use instead of its own (a batch's column)."""
+    def __init__(self, cfg: Config, run_dir: Path, *, replay_storage: np.ndarray | None = None) -> None:
+        """``replay_storage``: rows for the replay memory to use instead of its own (a batch's column)."""
         validate(cfg)
         self.cfg, self.run_dir = cfg, run_dir
         torch.set_num_threads(1)  # a tiny network: threads only add overhead and nondeterminism

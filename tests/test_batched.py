@@ -18,7 +18,7 @@ from dqn_patrol.config import compose_config
 from dqn_patrol.evaluate import evaluate
 from dqn_patrol.learner import StackedLearner
 from dqn_patrol.networks import QNetwork
-from dqn_patrol.replay import Batch
+from dqn_patrol.replay import Batch, ReplayMemory
 from dqn_patrol.train import CHECKPOINT_FORMAT, TrainingError, train
 
 TINY = ["train.max_env_steps=700", "train.stop_on_loop=false", "train.progress=false", "train.log_every=50"]
@@ -127,9 +127,11 @@ def test_replay_memories_are_kept_apart():
     for k in range(3):
         assert (batch.obs[k, :, 1] == k).all() and (batch.actions[k] == k).all()
         np.testing.assert_array_equal(batch.rewards[k], 10 * k + batch.obs[k, :, 0])
-    # agent k draws its indices with the call ReplayMemory.sample makes on its generator
-    expected = np.random.default_rng(2).integers(0, 4, size=16)
-    np.testing.assert_array_equal(replay.storage(2)["obs"][expected], batch.obs[2])
+    # agent k's minibatch is the one its own ReplayMemory (a view of its column) samples with its generator
+    alone = ReplayMemory(4, 2, np.random.default_rng(2), storage=replay.storage(2))
+    alone.pos, alone.size = replay.pos, replay.size
+    for field, expected in zip(batch, alone.sample(16), strict=True):
+        np.testing.assert_array_equal(field[2], expected)
 
 
 # ------------------------------------------------------------------------------------------- runs

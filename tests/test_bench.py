@@ -33,7 +33,7 @@ def test_quick_bench_writes_every_section(quick_report: tuple[str, dict]) -> Non
     assert "CPU:" in text and "torch " in text
     assert "steps/s" in text
     assert "Overhead of TensorBoard logging" in text
-    assert "645 bytes" in text  # 2 * 79 * 4 + 8 + 4 + 1 for the default ptz observation
+    assert "644 bytes" in text  # 4 * (2 * 79 + 3) for the default ptz observation
     assert raw["batched"]["available"] and len(raw["batched"]["runs"]) == 1
     assert raw["profile"]["parts"]["learning step"] > 0
     from experiments.bench.run import GRADIENT, LEARN_PARTS, OPT_STEP, TARGET_FORWARD

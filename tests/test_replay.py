@@ -19,7 +19,7 @@ def test_shapes_dtypes_and_footprint():
     assert batch.obs.shape == batch.next_obs.shape == (8, 3) and batch.obs.dtype == np.float32
     assert batch.actions.shape == (8,) and batch.actions.dtype == np.int64
     assert batch.rewards.dtype == np.float32 and batch.terminated.dtype == bool
-    assert ReplayMemory.bytes_per_transition(3) == 2 * 3 * 4 + 8 + 4 + 1
+    assert ReplayMemory.bytes_per_transition(3) == 4 * (2 * 3 + 3)  # s, s', a, r, terminal as float32
     assert mem.nbytes == 10 * ReplayMemory.bytes_per_transition(3)  # preallocated, whatever is stored
 
 
@@ -47,7 +47,9 @@ def test_sampling_is_seeded_and_state_round_trips():
     fill(b, 25)
     np.testing.assert_array_equal(a.sample(16).rewards, b.sample(16).rewards)
     c = ReplayMemory(20, 3, np.random.default_rng(9))
-    c.load_state_dict(a.state_dict())
+    state = a.state_dict()
+    assert state["actions"].dtype == np.int64 and state["terminated"].dtype == bool  # the checkpoint's fields
+    c.load_state_dict(state)
     assert c.pos == a.pos and len(c) == len(a)
     np.testing.assert_array_equal(c.obs, a.obs)
     np.testing.assert_array_equal(c.sample(16).rewards, a.sample(16).rewards)  # the sampling stream too

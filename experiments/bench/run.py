@@ -8,7 +8,8 @@
    same hyperparameters on our registered env (``sb3_worker.py``; ``model.learn`` wall time and whole process),
    alternating the two, several repeats, medians and the ratio ours/SB3;
 2. the env alone with random actions: the ceiling of the whole loop;
-3. the batched mode ``train.num_seeds=K`` (aggregate env steps per second), or "not available";
+3. the batched mode ``train.num_seeds=K`` (aggregate env steps per second), or "not available", and the ceiling
+   of its arithmetic alone (the stacked learning step and acting forward, in-process);
 4. a cProfile of one in-process training run, summarised by component;
 5. the TensorBoard logging cost: the same budget with the default ``train.log_every`` and with logging off;
 6. the replay memory footprint.
@@ -284,6 +285,72 @@ def _batched_run(ms: list[dict[str, Any]], wall: float) -> dict[str, float]:
     total = sum(int(m["env_steps"]) for m in ms)
     loop = sum(float(m["operation_time_s"]) for m in ms)  # each seed's share of the batch's wall time
     return {"agent_steps": total, "loop_s": loop, "wall_s": wall, "loop_sps": total / loop, "wall_sps": total / wall}
+
+
+def arithmetic_ceiling(budget: Budget) -> dict[str, Any]:
+    """The batch's arithmetic alone, in this process: K agents' replay sample + learning step, and acting.
+
+    An upper bound on ``train.num_seeds=K``: if the env, the Python of the loop, logging and the greedy patrols
+    cost nothing, K agents would still spend one stacked learning step every ``learn_every`` env steps and one
+    stacked Eval_net forward every step. The memories hold real transitions (random actions in the real envs);
+    the caches are warm, which the real loop's are not, so the real loop is slower still.
+    """
+    import torch
+
+    from dqn_patrol.batched import BatchedReplay
+    from dqn_patrol.config import compose_config
+    from dqn_patrol.learner import StackedLearner, flush_denormals
+    from dqn_patrol.networks import QNetwork
+    from dqn_patrol.train import make_env
+    from dqn_patrol.vector_env import PatrolRingVectorEnv
+
+    torch.set_num_threads(1)  # as the Trainer runs (the optimizer's in-place ops are torch's)
+    cfg = compose_config([])
+    k, a = budget.batched_k, cfg.agent
+    envs_list = [make_env(cfg) for _ in range(k)]
+    for e in envs_list:
+        e.reset()
+    envs = PatrolRingVectorEnv(envs_list)
+    nets = [QNetwork(envs_list[0].obs_dim, envs_list[0].n_actions, a.hidden) for _ in range(k)]
+    learner = StackedLearner(
+        nets, optimizer=a.optimizer, lr=a.lr, gamma=a.gamma, replace_target_iter=a.replace_target_iter
+    )
+    fill = min(a.memory_size, budget.batched_steps)
+    replay = BatchedReplay(k, a.memory_size, envs_list[0].obs_dim)
+    rng, rows = np.random.default_rng(0), np.arange(k)
+    obs = envs.observe()
+    for _ in range(fill):  # real transitions, so the numbers (and their ranges) are the loop's
+        actions = rng.integers(0, envs_list[0].n_actions, size=k)
+        next_obs, rewards, terminated, truncated, _ = envs.step(actions)
+        replay.add(rows, obs, actions, rewards, next_obs, terminated)
+        obs = next_obs
+        done = np.flatnonzero(terminated | truncated)
+        if done.size:
+            obs[done] = envs.reset(done)
+    rngs = [np.random.default_rng(i) for i in range(k)]
+    calls = max(20, budget.batched_steps // a.learn_every // 20)
+    learn_s, act_s = [], []
+    with flush_denormals():
+        for _ in range(5):
+            started = time.perf_counter()
+            for _ in range(calls):
+                learner.learn(*replay.sample(rows, rngs, a.batch_size))
+            learn_s.append((time.perf_counter() - started) / calls)
+            started = time.perf_counter()
+            for _ in range(calls):
+                learner.greedy(obs)
+            act_s.append((time.perf_counter() - started) / calls)
+    t_learn, t_act = median(learn_s), median(act_s)
+    per_step = t_learn / a.learn_every + t_act  # seconds of arithmetic per lockstep of K agents
+    log(f"arithmetic ceiling K={k}: learning step {t_learn * 1e3:.2f} ms, acting {t_act * 1e6:.0f} µs")
+    return {
+        "k": k,
+        "learn_every": a.learn_every,
+        "learn_s": t_learn,
+        "act_s": t_act,
+        "learn_only_sps": k * a.learn_every / t_learn,
+        "sps": k / per_step,
+    }
 
 
 # -------------------------------------------------------------------------------------------- profile
@@ -707,6 +774,21 @@ def report(res: dict[str, Any]) -> str:
             ]
     else:
         lines.append(f"`train.num_seeds={bt['k']}` via the CLI: **not available** ({bt['reason']}).")
+    ce = res["ceiling"]
+    lines += [
+        "",
+        f"**Ceiling of the arithmetic** (K = {ce['k']}, in one process, warm caches, nothing else running): one "
+        f"stacked replay sample + learning step takes {ce['learn_s'] * 1e3:.2f} ms, one stacked acting forward "
+        f"{ce['act_s'] * 1e6:.0f} µs. With a learning step every {ce['learn_every']} env steps, K agents could not "
+        f"go faster than **{fmt(ce['sps'])} aggregate env steps/s** even if the env, the loop's Python, logging "
+        f"and the greedy patrols cost nothing ({fmt(ce['learn_only_sps'])} from the learning step alone).",
+    ]
+    if tp["have_sb3"]:
+        sb3_sps = summary(tp["runs"]["sb3"])["loop_sps"]
+        lines.append(
+            f"That is **{ce['sps'] / sb3_sps:.1f}x** SB3 ({ce['learn_only_sps'] / sb3_sps:.1f}x from the learning "
+            "step alone): the bound on the batched ratio on this machine, with one core doing the arithmetic."
+        )
     lines.append("")
 
     pr = res["profile"]
@@ -821,8 +903,8 @@ def report(res: dict[str, Any]) -> str:
     lines += [
         SECTIONS[6],
         "",
-        f"`ReplayMemory.bytes_per_transition({rp['obs_dim']})` = **{rp['per_transition']} bytes** (obs and next obs "
-        f"{rp['obs_dim']} float32 each, action int64, reward float32, terminal bool); the default memory_size "
+        f"`ReplayMemory.bytes_per_transition({rp['obs_dim']})` = **{rp['per_transition']} bytes** (one float32 row: "
+        f"obs and next obs {rp['obs_dim']} each, action, reward, terminal flag); the default memory_size "
         f"{rp['capacity']:,} preallocates **{rp['allocated']:,} bytes ({rp['allocated'] / 2**20:.1f} MiB)** "
         f"(`ReplayMemory.nbytes`; expected {rp['per_transition'] * rp['capacity']:,}), all at the start of a run.",
     ]
@@ -865,6 +947,7 @@ def main(argv: list[str] | None = None) -> None:
         tmp = Path(tmp_name)
         res["throughput"] = throughput(budget, tmp)
         res["batched"] = batched(budget, tmp)
+        res["ceiling"] = arithmetic_ceiling(budget)
         res["env"] = env_ceiling(budget)
         res["profile"] = profile(budget, tmp)
         res["log_point"] = log_point_cost(200 if args.quick else 2000, tmp)
