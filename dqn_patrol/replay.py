@@ -122,7 +122,7 @@ class ReplayMemory:
 
     def state_dict(self) -> dict[str, Any]:
         n = self.size
-        held = unpack(self.rows[:n], self.obs_dim)  # the fields in their own dtypes (checkpoint format 1)
+        held = unpack(self.rows[:n], self.obs_dim)  # the fields in their own dtypes, as checkpoints hold them
         return {
             **{key: np.array(getattr(held, key)) for key in FIELDS},
             "pos": self.pos,

@@ -34,7 +34,7 @@ CHECKPOINT = "checkpoint.pt"
 METRICS = "metrics.json"
 LOSSES = "losses.npy"
 FINAL_LOSS_WINDOW = 100  # learning steps averaged for final_loss (Table 2's "loss function")
-CHECKPOINT_FORMAT = 1
+CHECKPOINT_FORMAT = 2  # 2: replay minibatches drawn as floor(u * size) (the same state samples others)
 # Keys that may differ between a run and its resumption (they change how it is shown, not what it computes).
 RESUME_FREE_KEYS = ("train.progress", "device")
 
@@ -159,7 +159,10 @@ class Trainer:
 
     def load_state_dict(self, state: dict[str, Any], path: Path) -> None:
         if state.get("format") != CHECKPOINT_FORMAT:
-            raise CheckpointError(f"checkpoint {path} has format {state.get('format')}, expected {CHECKPOINT_FORMAT}")
+            raise CheckpointError(
+                f"checkpoint {path} has format {state.get('format')}, expected {CHECKPOINT_FORMAT}: it was written "
+                "by another version of dqn_patrol; delete its run dir (or use a new one) to train again"
+            )
         mismatch = _config_mismatch(state["config"], config_dict(self.cfg))
         if mismatch:
             raise ConfigError(f"{mismatch}: {self.run_dir} holds a run with another config; use a new run dir")

@@ -42,6 +42,9 @@ def test_quick_bench_writes_every_section(quick_report: tuple[str, dict]) -> Non
     assert set(parts) == set(LEARN_PARTS) and min(parts[k] for k in (GRADIENT, OPT_STEP, TARGET_FORWARD)) > 0
     assert abs(sum(parts.values()) - raw["profile"]["learn_s"]) < 1e-6 * raw["profile"]["learn_s"] + 1e-9
     assert raw["env"]["raw_sps"] > 0
+    ceiling = raw["ceiling"]  # the batch's arithmetic alone (its figures are the bench's, not a test's)
+    assert "Ceiling of the arithmetic" in text and ceiling["k"] == raw["batched"]["k"]
+    assert 0 < ceiling["sps"] < ceiling["learn_only_sps"]  # acting only adds time
 
 
 @pytest.mark.slow

@@ -12,8 +12,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from dqn_patrol.checkpoint import load_checkpoint, save_checkpoint
 from dqn_patrol.config import compose_config
-from dqn_patrol.train import Trainer, TrainingError
+from dqn_patrol.train import CHECKPOINT_FORMAT, Trainer, TrainingError
 from tests.conftest import PYTHON, ROOT
 
 TIME_KEYS = ("operation_time_s", "first_greedy_loop_time_s")
@@ -151,6 +152,22 @@ def test_corrupt_checkpoint_gets_a_clear_error(tmp_path):
     proc = train_cli(*args)
     assert_one_line_error(proc, str(ckpt), "corrupt or truncated")
     assert not (run / "metrics.json").exists()
+
+
+@pytest.mark.parametrize("batched", [False, True])
+def test_checkpoint_of_another_version_is_refused(tmp_path, batched):
+    """A run dir from an older dqn_patrol (another checkpoint format) is never reported as finished here."""
+    run = tmp_path / "run"
+    args = ["train.max_env_steps=300", "train.stop_on_loop=false", "train.progress=false", f"hydra.run.dir={run}"]
+    args += ["train.num_seeds=2"] if batched else []
+    assert train_cli(*args).returncode == 0
+    ckpt = run / ("seed0" if batched else "") / "checkpoint.pt"
+    state = load_checkpoint(ckpt)
+    save_checkpoint(ckpt, {**state, "format": CHECKPOINT_FORMAT - 1})
+    before = (ckpt.parent / "metrics.json").read_text()
+    proc = train_cli(*args)
+    assert_one_line_error(proc, str(ckpt), f"format {CHECKPOINT_FORMAT - 1}", "another version")
+    assert (ckpt.parent / "metrics.json").read_text() == before  # nothing rewritten
 
 
 def test_resume_with_another_config_is_refused(tmp_path):

@@ -293,7 +293,7 @@ def arithmetic_ceiling(budget: Budget) -> dict[str, Any]:
     An upper bound on ``train.num_seeds=K``: if the env, the Python of the loop, logging and the greedy patrols
     cost nothing, K agents would still spend one stacked learning step every ``learn_every`` env steps and one
     stacked Eval_net forward every step. The memories hold real transitions (random actions in the real envs);
-    the caches are warm, which the real loop's are not, so the real loop is slower still.
+    nothing else evicts the weights from the caches between calls, as the real loop's other work does.
     """
     import torch
 
@@ -340,7 +340,7 @@ def arithmetic_ceiling(budget: Budget) -> dict[str, Any]:
             for _ in range(calls):
                 learner.greedy(obs)
             act_s.append((time.perf_counter() - started) / calls)
-    t_learn, t_act = median(learn_s), median(act_s)
+    t_learn, t_act = min(learn_s), min(act_s)  # the fastest of 5 rounds: a bound should be generous
     per_step = t_learn / a.learn_every + t_act  # seconds of arithmetic per lockstep of K agents
     log(f"arithmetic ceiling K={k}: learning step {t_learn * 1e3:.2f} ms, acting {t_act * 1e6:.0f} µs")
     return {
@@ -777,11 +777,12 @@ def report(res: dict[str, Any]) -> str:
     ce = res["ceiling"]
     lines += [
         "",
-        f"**Ceiling of the arithmetic** (K = {ce['k']}, in one process, warm caches, nothing else running): one "
-        f"stacked replay sample + learning step takes {ce['learn_s'] * 1e3:.2f} ms, one stacked acting forward "
-        f"{ce['act_s'] * 1e6:.0f} µs. With a learning step every {ce['learn_every']} env steps, K agents could not "
-        f"go faster than **{fmt(ce['sps'])} aggregate env steps/s** even if the env, the loop's Python, logging "
-        f"and the greedy patrols cost nothing ({fmt(ce['learn_only_sps'])} from the learning step alone).",
+        f"**Ceiling of the arithmetic** (K = {ce['k']}, in one process, nothing else running, the fastest of 5 "
+        f"rounds): one stacked replay sample + learning step takes {ce['learn_s'] * 1e3:.2f} ms, one stacked "
+        f"acting forward {ce['act_s'] * 1e6:.0f} µs. With a learning step every {ce['learn_every']} env steps, "
+        f"K agents could not go faster than **{fmt(ce['sps'])} aggregate env steps/s** even if the env, the "
+        f"loop's Python, logging and the greedy patrols cost nothing ({fmt(ce['learn_only_sps'])} from the "
+        "learning step alone).",
     ]
     if tp["have_sb3"]:
         sb3_sps = summary(tp["runs"]["sb3"])["loop_sps"]
