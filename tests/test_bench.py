@@ -34,7 +34,8 @@ def test_quick_bench_writes_every_section(quick_report: tuple[str, dict]) -> Non
     assert "steps/s" in text
     assert "Overhead of TensorBoard logging" in text
     assert "644 bytes" in text  # 4 * (2 * 79 + 3) for the default ptz observation
-    assert raw["batched"]["available"] and len(raw["batched"]["runs"]) == 1
+    batched = raw["throughput"]["runs"]["batched"]
+    assert len(batched) == 1 and batched[0]["agent_steps"] == 4 * 300  # K = 4 agents x 300 steps (quick)
     assert raw["profile"]["parts"]["learning step"] > 0
     from experiments.bench.run import GRADIENT, LEARN_PARTS, OPT_STEP, TARGET_FORWARD
 
@@ -43,7 +44,7 @@ def test_quick_bench_writes_every_section(quick_report: tuple[str, dict]) -> Non
     assert abs(sum(parts.values()) - raw["profile"]["learn_s"]) < 1e-6 * raw["profile"]["learn_s"] + 1e-9
     assert raw["env"]["raw_sps"] > 0
     ceiling = raw["ceiling"]  # the batch's arithmetic alone (its figures are the bench's, not a test's)
-    assert "Ceiling of the arithmetic" in text and ceiling["k"] == raw["batched"]["k"]
+    assert "Ceiling of the arithmetic" in text and ceiling["k"] == raw["budget"]["batched_k"]
     assert 0 < ceiling["sps"] < ceiling["learn_only_sps"]  # acting only adds time
 
 

@@ -8,8 +8,8 @@
    same hyperparameters on our registered env (``sb3_worker.py``; ``model.learn`` wall time and whole process),
    alternating the two, several repeats, medians and the ratio ours/SB3;
 2. the env alone with random actions: the ceiling of the whole loop;
-3. the batched mode ``train.num_seeds=K`` (aggregate env steps per second), or "not available", and the ceiling
-   of its arithmetic alone (the stacked learning step and acting forward, in-process);
+3. the batched mode ``train.num_seeds=K`` (aggregate env steps per second, in the same rotation as 1), and the
+   ceiling of its arithmetic alone (the stacked learning step and acting forward, in-process);
 4. a cProfile of one in-process training run, summarised by component;
 5. the TensorBoard logging cost: the same budget with the default ``train.log_every`` and with logging off;
 6. the replay memory footprint.
@@ -64,12 +64,11 @@ SECTIONS = (
 @dataclasses.dataclass(frozen=True)
 class Budget:
     steps: int  # env steps of each training run (ours and SB3)
-    repeats: int  # alternating repeats of ours / SB3 / ours with logging off
+    repeats: int  # alternating repeats of ours / SB3 / ours with logging off / batched
     env_steps: int  # random-action env steps per env measurement
     env_repeats: int
     batched_k: int  # agents of the batched run
     batched_steps: int  # env steps of each batched agent
-    batched_repeats: int
     profile_steps: int
 
 
@@ -80,7 +79,6 @@ FULL = Budget(
     env_repeats=3,
     batched_k=32,
     batched_steps=20000,  # the single runs' budget, per agent
-    batched_repeats=2,
     profile_steps=20000,
 )
 QUICK = Budget(
@@ -90,7 +88,6 @@ QUICK = Budget(
     env_repeats=1,
     batched_k=4,
     batched_steps=300,
-    batched_repeats=1,
     profile_steps=600,
 )
 
@@ -189,11 +186,13 @@ def run_sb3(steps: int, seed: int, tmp: Path) -> dict[str, Any]:
 
 
 def throughput(budget: Budget, tmp: Path) -> dict[str, Any]:
-    """Sections 1 and 5: ours (default logging), SB3 and ours with logging off, alternating, in rotating order."""
+    """Sections 1, 3 and 5: ours (default logging), SB3, ours with logging off and the batched mode (K agents),
+    alternating, in rotating order."""
     have_sb3 = sb3_available()
     kinds: list[tuple[str, Callable[[int], dict[str, Any]]]] = [
         ("ours", lambda seed: run_ours(budget.steps, seed, tmp)),
         ("ours_log_off", lambda seed: run_ours(budget.steps, seed, tmp, f"train.log_every={LOG_OFF}")),
+        ("batched", lambda seed: run_batched(budget, tmp)),  # section 3, side by side with SB3
     ]
     if have_sb3:
         kinds.insert(1, ("sb3", lambda seed: run_sb3(budget.steps, seed, tmp)))
@@ -252,33 +251,26 @@ def env_ceiling(budget: Budget) -> dict[str, Any]:
 # -------------------------------------------------------------------------------------------- batched
 
 
-def batched(budget: Budget, tmp: Path) -> dict[str, Any]:
-    """``python -m dqn_patrol.train train.num_seeds=K``; "not available" unless it writes K seed directories."""
+def run_batched(budget: Budget, tmp: Path) -> dict[str, Any]:
+    """One ``python -m dqn_patrol.train train.num_seeds=K`` process; raises unless it writes K seed directories."""
     k, steps = budget.batched_k, budget.batched_steps
-    overrides = train_overrides(steps, f"train.num_seeds={k}")
-    result: dict[str, Any] = {"k": k, "steps": steps, "available": False, "runs": []}
-    for i in range(budget.batched_repeats):
-        run_dir = Path(tempfile.mkdtemp(prefix="batched-", dir=tmp))
-        cmd = [sys.executable, "-m", "dqn_patrol.train", *overrides, f"hydra.run.dir={run_dir}"]
-        proc, wall, _cpu = run_child(cmd)
-        seed_files = [run_dir / f"seed{s}" / "metrics.json" for s in range(k)]
-        if proc.returncode != 0:
-            lines = proc.stderr.strip().splitlines()
-            result["reason"] = f"the CLI failed (exit {proc.returncode}): {lines[-1] if lines else ''}"
-        elif not all(f.exists() for f in seed_files):
-            single = (run_dir / "metrics.json").exists()
-            result["reason"] = "the CLI trained a single agent" if single else "the CLI wrote no seed directories"
-        else:
-            ms = [json.loads(f.read_text()) for f in seed_files]
-            result["runs"].append(_batched_run(ms, wall))
-            result["available"] = True
-            log(f"batched K={k} repeat {i + 1}: {result['runs'][-1]['loop_sps']:,.0f} agg steps/s (loop)")
-        shutil.rmtree(run_dir, ignore_errors=True)
-        if not result["available"]:
-            break
-    if not result["available"]:
-        log(f"batched (CLI): not available: {result['reason']}")
-    return result
+    run_dir = Path(tempfile.mkdtemp(prefix="batched-", dir=tmp))
+    cmd = [
+        sys.executable,
+        "-m",
+        "dqn_patrol.train",
+        *train_overrides(steps, f"train.num_seeds={k}"),
+        f"hydra.run.dir={run_dir}",
+    ]
+    proc, wall, cpu = run_child(cmd)
+    seed_files = [run_dir / f"seed{s}" / "metrics.json" for s in range(k)]
+    if proc.returncode != 0:
+        raise RuntimeError(f"{' '.join(cmd)} failed ({proc.returncode}): {proc.stderr.strip()[-2000:]}")
+    if not all(f.exists() for f in seed_files):
+        raise RuntimeError(f"{' '.join(cmd)} wrote no seed directories")
+    ms = [json.loads(f.read_text()) for f in seed_files]
+    shutil.rmtree(run_dir, ignore_errors=True)
+    return {**_batched_run(ms, wall), "cpu_s": cpu}
 
 
 def _batched_run(ms: list[dict[str, Any]], wall: float) -> dict[str, float]:
@@ -753,27 +745,25 @@ def report(res: dict[str, Any]) -> str:
         SECTIONS[3],
         "",
     ]
-    bt = res["batched"]
-    if bt["available"]:
-        runs = bt["runs"]
-        agg = median([r["loop_sps"] for r in runs])
+    bt = tp["runs"]["batched"]
+    k = res["budget"].batched_k
+    agg = median([r["loop_sps"] for r in bt])
+    lines += [
+        f"`python -m dqn_patrol.train train.num_seeds={k} train.max_env_steps={res['budget'].batched_steps} "
+        f"train.stop_on_loop=false`, in the rotation of section 1 ({len(bt)} repeats), medians: aggregate "
+        f"**{fmt(agg)} env steps/s** (all {k} agents; loop time = the sum of the seeds' operation_time_s, their "
+        f"shares of the batch's wall time), {fmt(median([r['wall_sps'] for r in bt]))} over the whole process; "
+        f"{agg / ours['loop_sps']:.1f}x one agent's {fmt(ours['loop_sps'])}.",
+        "",
+        "Per repeat (aggregate loop steps/s): " + ", ".join(fmt(r["loop_sps"]) for r in bt) + ".",
+    ]
+    if tp["have_sb3"]:
+        sb3_sps = summary(tp["runs"]["sb3"])["loop_sps"]
         lines += [
-            f"`python -m dqn_patrol.train train.num_seeds={bt['k']} train.max_env_steps={bt['steps']} "
-            f"train.stop_on_loop=false`, {len(runs)} repeat(s), medians: aggregate "
-            f"**{fmt(agg)} env steps/s** (all {bt['k']} agents; loop time = the sum of the seeds' "
-            "operation_time_s, their shares of the batch's wall time), "
-            f"{fmt(median([r['wall_sps'] for r in runs]))} over the whole process; "
-            f"{agg / ours['loop_sps']:.1f}x one agent's {fmt(ours['loop_sps'])}.",
+            "",
+            f"Against SB3 (one agent, section 1): **{agg / sb3_sps:.1f}x** in aggregate (goal: 50x at K = 32); "
+            f"one agent alone: **{ours['loop_sps'] / sb3_sps:.2f}x** (goal: 5x).",
         ]
-        if tp["have_sb3"]:
-            sb3_sps = summary(tp["runs"]["sb3"])["loop_sps"]
-            lines += [
-                "",
-                f"Against SB3 (one agent, section 1): **{agg / sb3_sps:.1f}x** in aggregate (goal: 50x at K = 32); "
-                f"one agent alone: **{ours['loop_sps'] / sb3_sps:.2f}x** (goal: 5x).",
-            ]
-    else:
-        lines.append(f"`train.num_seeds={bt['k']}` via the CLI: **not available** ({bt['reason']}).")
     ce = res["ceiling"]
     lines += [
         "",
@@ -947,7 +937,6 @@ def main(argv: list[str] | None = None) -> None:
     with tempfile.TemporaryDirectory(prefix="dqn_patrol-bench-") as tmp_name:
         tmp = Path(tmp_name)
         res["throughput"] = throughput(budget, tmp)
-        res["batched"] = batched(budget, tmp)
         res["ceiling"] = arithmetic_ceiling(budget)
         res["env"] = env_ceiling(budget)
         res["profile"] = profile(budget, tmp)
