@@ -5,7 +5,7 @@ optimizer state and random streams, initialised exactly as :class:`dqn_patrol.tr
 run. What is shared is only the *arithmetic*: the K networks are one :class:`dqn_patrol.learner.StackedLearner`
 (the single run's learner is the same class with K = 1), the K envs are one
 :class:`dqn_patrol.vector_env.PatrolRingVectorEnv` (each row exactly its seed's env), the K replay memories are
-one array per field, and one optimizer step updates all K agents' flat buffer at once. Nothing one agent
+one array of transition rows, and one optimizer step updates all K agents' flat buffer at once. Nothing one agent
 computes reads another agent's numbers, so agent k's losses, metrics and weights are those of its single run
 (tests/test_batched.py checks them bit for bit, and all 50 runs of Table 2 agree with their single runs).
 
