@@ -86,7 +86,10 @@ class ReplayMemory:
             raise ValueError(f"agent.memory_size={capacity}: must be >= 1")
         self.capacity, self.obs_dim = capacity, obs_dim
         self.rng = rng
-        self.rows = preallocate((capacity, row_width(obs_dim)), np.float32) if storage is None else storage
+        shape = (capacity, row_width(obs_dim))
+        if storage is not None and (storage.shape != shape or storage.dtype != np.float32):
+            raise ValueError(f"replay storage is {storage.dtype} {storage.shape}, expected float32 {shape}")
+        self.rows = preallocate(shape, np.float32) if storage is None else storage
         f = field_views(self.rows, obs_dim)  # each field's column, for writing and inspection
         self.obs, self.next_obs, self.actions, self.rewards, self.terminated = (f[k] for k in FIELDS)
         self.pos = 0  # next slot to write

@@ -60,3 +60,5 @@ def test_empty_and_bad_capacity():
         ReplayMemory(10, 3, np.random.default_rng(0)).sample(1)
     with pytest.raises(ValueError, match="memory_size"):
         ReplayMemory(0, 3, np.random.default_rng(0))
+    with pytest.raises(ValueError, match="expected float32"):  # storage that is not rows of this shape
+        ReplayMemory(10, 3, np.random.default_rng(0), storage=np.zeros((10, 8), np.float32))

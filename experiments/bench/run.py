@@ -747,6 +747,7 @@ def report(res: dict[str, Any]) -> str:
     ]
     bt = tp["runs"]["batched"]
     k = res["budget"].batched_k
+    sb3_sps = summary(tp["runs"]["sb3"])["loop_sps"] if tp["have_sb3"] else None
     agg = median([r["loop_sps"] for r in bt])
     lines += [
         f"`python -m dqn_patrol.train train.num_seeds={k} train.max_env_steps={res['budget'].batched_steps} "
@@ -757,8 +758,7 @@ def report(res: dict[str, Any]) -> str:
         "",
         "Per repeat (aggregate loop steps/s): " + ", ".join(fmt(r["loop_sps"]) for r in bt) + ".",
     ]
-    if tp["have_sb3"]:
-        sb3_sps = summary(tp["runs"]["sb3"])["loop_sps"]
+    if sb3_sps is not None:
         lines += [
             "",
             f"Against SB3 (one agent, section 1): **{agg / sb3_sps:.1f}x** in aggregate (goal: 50x at K = 32); "
@@ -774,8 +774,7 @@ def report(res: dict[str, Any]) -> str:
         f"loop's Python, logging and the greedy patrols cost nothing ({fmt(ce['learn_only_sps'])} from the "
         "learning step alone).",
     ]
-    if tp["have_sb3"]:
-        sb3_sps = summary(tp["runs"]["sb3"])["loop_sps"]
+    if sb3_sps is not None:
         lines.append(
             f"That is **{ce['sps'] / sb3_sps:.1f}x** SB3 ({ce['learn_only_sps'] / sb3_sps:.1f}x from the learning "
             "step alone): the bound on the batched ratio on this machine, with one core doing the arithmetic."
