@@ -145,13 +145,15 @@ class Trainer:
     # ---------------------------------------------------------------------------------- checkpoints
 
     def state_dict(self, finished: bool, metrics: dict[str, Any] | None = None) -> dict[str, Any]:
+        """The training state; a finished run's leaves out the replay memory, which nothing reads again (a
+        finished run is reported, not resumed): 0.1 MB instead of 13 MB at the default memory_size."""
         return {
             "format": CHECKPOINT_FORMAT,
             "config": config_dict(self.cfg),
             "finished": finished,
             "metrics": metrics,
             "agent": self.agent.state_dict(),
-            "memory": self.memory.state_dict(),
+            "memory": None if finished else self.memory.state_dict(),
             "env": self.env.state_dict(),
             "progress": asdict(self.progress),
             "torch_rng": torch.get_rng_state(),
@@ -168,7 +170,8 @@ class Trainer:
             raise ConfigError(f"{mismatch}: {self.run_dir} holds a run with another config; use a new run dir")
         try:
             self.agent.load_state_dict(state["agent"])
-            self.memory.load_state_dict(state["memory"])
+            if not state["finished"]:
+                self.memory.load_state_dict(state["memory"])
             self.env.load_state_dict(state["env"])
             self.progress = Progress(**state["progress"])
             torch.set_rng_state(state["torch_rng"])

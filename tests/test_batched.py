@@ -185,7 +185,7 @@ def test_seed_dirs_hold_a_run_each_that_evaluate_loads(tmp_path):
         assert m["operation_time_s"] > 0 and m["stop_reason"] == "max_env_steps"
         state = load_checkpoint(run / "checkpoint.pt")
         assert state["format"] == CHECKPOINT_FORMAT and state["finished"] and state["config"]["seed"] == m["seed"]
-        assert state["progress"]["env_steps"] == 700 and state["memory"]["size"] == 700
+        assert state["progress"]["env_steps"] == 700 and state["memory"] is None  # finished: D is not kept
 
         from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
