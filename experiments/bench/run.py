@@ -322,6 +322,7 @@ def arithmetic_ceiling(budget: Budget) -> dict[str, Any]:
     rngs = [np.random.default_rng(i) for i in range(k)]
     calls = max(20, budget.batched_steps // a.learn_every // 20)
     learn_s, act_s = [], []
+    parts = {CEILING_SAMPLE: 0.0, CEILING_LEARN: 0.0}  # the same calls, timed apart in a last round
     with flush_denormals():
         for _ in range(5):
             started = time.perf_counter()
@@ -332,17 +333,66 @@ def arithmetic_ceiling(budget: Budget) -> dict[str, Any]:
             for _ in range(calls):
                 learner.greedy(obs)
             act_s.append((time.perf_counter() - started) / calls)
+        for _ in range(calls):
+            t0 = time.perf_counter()
+            batch = replay.sample(rows, rngs, a.batch_size)
+            t1 = time.perf_counter()
+            learner.learn(*batch)
+            parts[CEILING_SAMPLE] += t1 - t0
+            parts[CEILING_LEARN] += time.perf_counter() - t1
     t_learn, t_act = min(learn_s), min(act_s)  # the fastest of 5 rounds: a bound should be generous
     per_step = t_learn / a.learn_every + t_act  # seconds of arithmetic per lockstep of K agents
     log(f"arithmetic ceiling K={k}: learning step {t_learn * 1e3:.2f} ms, acting {t_act * 1e6:.0f} µs")
     return {
         "k": k,
         "learn_every": a.learn_every,
+        "batch_size": a.batch_size,
         "learn_s": t_learn,
         "act_s": t_act,
         "learn_only_sps": k * a.learn_every / t_learn,
         "sps": k / per_step,
+        "parts_s": {name: total / calls for name, total in parts.items()},  # per call, one round
     }
+
+
+def batched_breakdown(budget: Budget, tmp: Path) -> dict[str, Any]:
+    """Where a batched run's time goes: perf_counter wrappers round the calls of one in-process K-agent run.
+
+    As :func:`direct_timing` for one agent: the K agents' replay sample and learning step, acting (the stacked
+    Eval_net forward; the per-agent exploration draws are in "other"), the vector env, replay writes, the
+    seeds' greedy patrol checks and logging. The loop time is the sum of the seeds' charged times.
+    """
+    from dqn_patrol.batched import BatchedTrainer
+    from dqn_patrol.config import compose_config
+    from dqn_patrol.vector_env import PatrolRingVectorEnv
+
+    cfg = compose_config([*train_overrides(budget.batched_steps, f"train.num_seeds={budget.batched_k}")])
+    batch = BatchedTrainer(cfg, Path(tempfile.mkdtemp(prefix="breakdown-", dir=tmp)))
+    totals = dict.fromkeys(COMPONENTS, 0.0)
+    targets: list[tuple[Any, str, str]] = [
+        (batch.learner, "learn", LEARN),
+        (batch.learner, "greedy", ACT),
+        (batch.replay, "add", REPLAY_ADD),
+        (batch.replay, "sample", REPLAY_SAMPLE),
+    ]
+    for trainer in batch.trainers:
+        targets += [(trainer, "_log_learn", LOGGING), (trainer, "_greedy_check", GREEDY_CHECKS)]
+    for obj, attr, name in targets:
+        setattr(obj, attr, _timed(getattr(obj, attr), totals, name))
+    # The vector env is built inside the loop: time its class's methods for the length of the run.
+    originals = {attr: getattr(PatrolRingVectorEnv, attr) for attr in ("step", "reset")}
+    try:
+        for attr, fn in originals.items():
+            setattr(PatrolRingVectorEnv, attr, _timed(fn, totals, ENV))
+        batch.run()
+    finally:
+        for attr, fn in originals.items():
+            setattr(PatrolRingVectorEnv, attr, fn)
+    loop_s = sum(batch.charged)
+    totals[OTHER] = loop_s - sum(v for key, v in totals.items() if key != OTHER)
+    steps = budget.batched_steps
+    log(f"batched breakdown K={budget.batched_k}: loop {loop_s:.1f} s, {loop_s / steps * 1e6:.0f} µs per lockstep")
+    return {"k": budget.batched_k, "steps": steps, "loop_s": loop_s, "parts": totals}
 
 
 # -------------------------------------------------------------------------------------------- profile
@@ -379,6 +429,13 @@ CHECKPOINTS = "checkpoints"
 OTHER = "other (loop body, episode bookkeeping, mu schedule)"
 COMPONENTS = (LEARN, ENV, ACT, REPLAY_ADD, REPLAY_SAMPLE, LOGGING, GREEDY_CHECKS, CHECKPOINTS, OTHER)
 
+CEILING_SAMPLE = "replay sample"
+CEILING_LEARN = "learning step (eqs. 4-6)"
+# The batched loop's components (batched_breakdown): the exploration draws are inline, so they are in "other".
+BATCHED_NAMES = {
+    ACT: "acting (stacked Eval_net forward)",
+    OTHER: "other (exploration draws, loop body, episode bookkeeping, mu schedule)",
+}
 TARGET_FORWARD = "Target_net forward on s' (eq. 4)"
 TD = "TD target y (eq. 4)"
 EVAL_FORWARD = "Eval_net forward on s (eq. 5)"
@@ -779,6 +836,29 @@ def report(res: dict[str, Any]) -> str:
             f"That is **{ce['sps'] / sb3_sps:.1f}x** SB3 ({ce['learn_only_sps'] / sb3_sps:.1f}x from the learning "
             "step alone): the bound on the batched ratio on this machine, with one core doing the arithmetic."
         )
+    parts = ce["parts_s"]
+    lines += [
+        f"Of one such step (timed apart, one round; the sample gathers {ce['k']} x {ce['batch_size']} random "
+        "rows): " + ", ".join(f"{name} {t * 1e3:.2f} ms" for name, t in parts.items()) + ".",
+        "",
+    ]
+    bd = res["batched_breakdown"]
+    per_step = bd["loop_s"] / bd["steps"]
+    lines += [
+        f"Where a batched run's time goes: one in-process run of K = {bd['k']} agents for {bd['steps']:,} env "
+        f"steps with perf_counter wrappers round its calls (as section 4 does for one agent): loop "
+        f"{bd['loop_s']:.1f} s, **{per_step * 1e6:.0f} µs per lockstep** of the {bd['k']} agents "
+        f"({fmt(bd['k'] / per_step)} aggregate env steps/s).",
+        "",
+        *table(
+            ["component", "share of loop", "µs per lockstep"],
+            [
+                [BATCHED_NAMES.get(name, name), f"{t / bd['loop_s']:.1%}", f"{t / bd['steps'] * 1e6:.1f}"]
+                for name, t in sorted(bd["parts"].items(), key=lambda kv: -kv[1])
+                if name != CHECKPOINTS
+            ],
+        ),
+    ]
     lines.append("")
 
     pr = res["profile"]
@@ -937,6 +1017,7 @@ def main(argv: list[str] | None = None) -> None:
         tmp = Path(tmp_name)
         res["throughput"] = throughput(budget, tmp)
         res["ceiling"] = arithmetic_ceiling(budget)
+        res["batched_breakdown"] = batched_breakdown(budget, tmp)
         res["env"] = env_ceiling(budget)
         res["profile"] = profile(budget, tmp)
         res["log_point"] = log_point_cost(200 if args.quick else 2000, tmp)
