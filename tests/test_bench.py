@@ -46,9 +46,10 @@ def test_quick_bench_writes_every_section(quick_report: tuple[str, dict]) -> Non
     ceiling = raw["ceiling"]  # the batch's arithmetic alone (its figures are the bench's, not a test's)
     assert "Ceiling of the arithmetic" in text and ceiling["k"] == raw["budget"]["batched_k"]
     assert 0 < ceiling["sps"] < ceiling["learn_only_sps"]  # acting only adds time
-    breakdown = raw["batched_breakdown"]  # the batched loop split by component; the parts add up to the loop
+    breakdown = raw["batched_breakdown"]  # the batched loop split by component
     assert "Where a batched run's time goes" in text and breakdown["parts"]["learning step"] > 0
-    assert abs(sum(breakdown["parts"].values()) - breakdown["loop_s"]) < 1e-9 + 1e-6 * breakdown["loop_s"]
+    other = breakdown["parts"]["other (loop body, episode bookkeeping, mu schedule)"]
+    assert 0 <= other < breakdown["loop_s"]  # no call timed twice (nested wrappers would make it negative)
 
 
 @pytest.mark.slow
