@@ -321,26 +321,24 @@ def arithmetic_ceiling(budget: Budget) -> dict[str, Any]:
             obs[done] = envs.reset(done)
     rngs = [np.random.default_rng(i) for i in range(k)]
     calls = max(20, budget.batched_steps // a.learn_every // 20)
-    learn_s, act_s = [], []
-    parts = {CEILING_SAMPLE: 0.0, CEILING_LEARN: 0.0}  # the same calls, timed apart in a last round
+    rounds: list[dict[str, float]] = []  # per round: seconds per call of the sample, the learning step, acting
     with flush_denormals():
         for _ in range(5):
-            started = time.perf_counter()
+            r = {CEILING_SAMPLE: 0.0, CEILING_LEARN: 0.0, "act": 0.0}
             for _ in range(calls):
-                learner.learn(*replay.sample(rows, rngs, a.batch_size))
-            learn_s.append((time.perf_counter() - started) / calls)
+                t0 = time.perf_counter()
+                batch = replay.sample(rows, rngs, a.batch_size)
+                t1 = time.perf_counter()
+                learner.learn(*batch)
+                r[CEILING_SAMPLE] += t1 - t0
+                r[CEILING_LEARN] += time.perf_counter() - t1
             started = time.perf_counter()
             for _ in range(calls):
                 learner.greedy(obs)
-            act_s.append((time.perf_counter() - started) / calls)
-        for _ in range(calls):
-            t0 = time.perf_counter()
-            batch = replay.sample(rows, rngs, a.batch_size)
-            t1 = time.perf_counter()
-            learner.learn(*batch)
-            parts[CEILING_SAMPLE] += t1 - t0
-            parts[CEILING_LEARN] += time.perf_counter() - t1
-    t_learn, t_act = min(learn_s), min(act_s)  # the fastest of 5 rounds: a bound should be generous
+            r["act"] = time.perf_counter() - started
+            rounds.append({key: total / calls for key, total in r.items()})
+    best = min(rounds, key=lambda r: r[CEILING_SAMPLE] + r[CEILING_LEARN])  # a bound should be generous
+    t_learn, t_act = best[CEILING_SAMPLE] + best[CEILING_LEARN], min(r["act"] for r in rounds)
     per_step = t_learn / a.learn_every + t_act  # seconds of arithmetic per lockstep of K agents
     log(f"arithmetic ceiling K={k}: learning step {t_learn * 1e3:.2f} ms, acting {t_act * 1e6:.0f} µs")
     return {
@@ -351,7 +349,7 @@ def arithmetic_ceiling(budget: Budget) -> dict[str, Any]:
         "act_s": t_act,
         "learn_only_sps": k * a.learn_every / t_learn,
         "sps": k / per_step,
-        "parts_s": {name: total / calls for name, total in parts.items()},  # per call, one round
+        "parts_s": {name: best[name] for name in (CEILING_SAMPLE, CEILING_LEARN)},  # of the fastest round
     }
 
 
@@ -838,8 +836,9 @@ def report(res: dict[str, Any]) -> str:
         )
     parts = ce["parts_s"]
     lines += [
-        f"Of one such step (timed apart, one round; the sample gathers {ce['k']} x {ce['batch_size']} random "
-        "rows): " + ", ".join(f"{name} {t * 1e3:.2f} ms" for name, t in parts.items()) + ".",
+        f"Of that step (the sample gathers {ce['k']} x {ce['batch_size']} random rows): "
+        + ", ".join(f"{name} {t * 1e3:.2f} ms" for name, t in parts.items())
+        + ".",
         "",
     ]
     bd = res["batched_breakdown"]
