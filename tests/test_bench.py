@@ -33,6 +33,7 @@ def test_quick_bench_writes_every_section(quick_report: tuple[str, dict]) -> Non
     assert "CPU:" in text and "torch " in text
     assert "steps/s" in text
     assert "Overhead of TensorBoard logging" in text
+    assert len(raw["log_ab"]["diffs_pct"]) == len(raw["log_ab"]["on_s"]) == 2  # in-process pairs (quick)
     assert "644 bytes" in text  # 4 * (2 * 79 + 3) for the default ptz observation
     batched = raw["throughput"]["runs"]["batched"]
     assert len(batched) == 1 and batched[0]["agent_steps"] == 4 * 300  # K = 4 agents x 300 steps (quick)

@@ -11,7 +11,8 @@
 3. the batched mode ``train.num_seeds=K`` (aggregate env steps per second, in the same rotation as 1), and the
    ceiling of its arithmetic alone (the stacked learning step and acting forward, in-process);
 4. a cProfile of one in-process training run, summarised by component;
-5. the TensorBoard logging cost: the same budget with the default ``train.log_every`` and with logging off;
+5. the TensorBoard logging cost: the same budget with the default ``train.log_every`` and with logging off
+   (between processes and, paired, in one process), timed directly and by a micro-benchmark;
 6. the replay memory footprint.
 
 Every run is a fresh process (or, for the profile, a fresh Trainer) in a temporary directory, deleted after.
@@ -621,6 +622,32 @@ def log_point_cost(points: int, tmp: Path) -> dict[str, float]:
     return {"points": points, "cpu_s_per_point": cpu / points, "wall_s_per_point": wall / points}
 
 
+def logging_ab(budget: Budget, tmp: Path) -> dict[str, Any]:
+    """The training loop with logging on and off, in this process, alternating, the same seed in each pair.
+
+    One process removes the start-up noise of separate processes; a warm-up run that writes a point first
+    imports everything, so neither arm pays an import. The paired differences then leave mostly the cost of
+    logging, the writer's background thread included (it shares the GIL with the loop).
+    """
+    from dqn_patrol.config import compose_config
+    from dqn_patrol.train import train
+
+    def loop_s(seed: int, *extra: str) -> float:
+        cfg = compose_config(train_overrides(budget.steps, f"seed={seed}", *extra))
+        return float(train(cfg, Path(tempfile.mkdtemp(prefix="logab-", dir=tmp)))["operation_time_s"])
+
+    loop_s(0, f"train.max_env_steps={min(budget.steps, 2000)}", "train.log_every=1")  # warm-up, writes points
+    on: list[float] = []
+    off: list[float] = []
+    for i in range(2 * budget.repeats):  # twice the repeats of section 1: pairs are cheap, the effect small
+        arms = [(on, ()), (off, (f"train.log_every={LOG_OFF}",))]
+        for times, extra in arms if i % 2 == 0 else arms[::-1]:
+            times.append(loop_s(i, *extra))
+    diffs = [(a - b) / b * 100 for a, b in zip(on, off, strict=True)]
+    log(f"logging A/B in-process: median paired difference {median(diffs):+.1f}%")
+    return {"on_s": on, "off_s": off, "diffs_pct": diffs}
+
+
 # -------------------------------------------------------------------------------------------- replay
 
 
@@ -921,7 +948,9 @@ def report(res: dict[str, Any]) -> str:
     wall_overhead = pct(ours["loop_s"], off["loop_s"])
     best_overhead = pct(ours["best_loop_s"], off["best_loop_s"])
     direct_overhead = direct["parts"][LOGGING] / max(d_loop - direct["parts"][LOGGING], 1e-9) * 100
-    verdict = "within" if max(direct_overhead, micro_overhead) <= LOGGING_TARGET_PCT else "**over**"
+    ab = res["log_ab"]
+    ab_overhead = median(ab["diffs_pct"])
+    verdict = "within" if max(direct_overhead, micro_overhead, ab_overhead) <= LOGGING_TARGET_PCT else "**over**"
     lines += [
         SECTIONS[5],
         "",
@@ -946,7 +975,7 @@ def report(res: dict[str, Any]) -> str:
     )
     lines += [
         "",
-        "Overhead of TensorBoard logging, five ways:",
+        "Overhead of TensorBoard logging, six ways:",
         "",
         f"- loop wall time, default vs off, medians: **{wall_overhead:+.1f}%** (per repeat: "
         + ", ".join(f"{d:+.1f}%" for d in diffs)
@@ -959,12 +988,16 @@ def report(res: dict[str, Any]) -> str:
         f"- a micro-benchmark of one log point (7 `add_scalar` calls, {lp['points']:,} points, process CPU time "
         f"with the writer's background thread and the final flush): {lp['cpu_s_per_point'] * 1e6:.0f} µs CPU "
         f"({lp['wall_s_per_point'] * 1e6:.0f} µs wall) per point; a run of {pr['learn_steps']:,} learning steps "
-        f"writes {n_points} points: **{micro_overhead:.1f}%** of the loop above.",
+        f"writes {n_points} points: **{micro_overhead:.1f}%** of the loop above;",
+        f"- in one process, on and off alternating with the same seed in each pair ({len(ab['diffs_pct'])} "
+        f"pairs, after a warm-up): median of the paired differences **{ab_overhead:+.1f}%** (per pair: "
+        + ", ".join(f"{d:+.1f}%" for d in ab["diffs_pct"])
+        + f"; best of each arm {pct(min(ab['on_s']), min(ab['off_s'])):+.1f}%).",
         "",
-        "The wall-time comparisons include everything logging costs, but on a shared CPU their run-to-run noise "
-        "(see the per-repeat figures) is larger than the effect; the direct timing (main thread) and the "
-        "micro-benchmark (all threads) measure the cost itself. Verdict from those two: "
-        f"{verdict} the {LOGGING_TARGET_PCT:.0f}% target.",
+        "The comparisons between processes include everything logging costs, but on a shared CPU their "
+        "run-to-run noise (see the per-repeat figures) is larger than the effect; the direct timing (main "
+        "thread), the micro-benchmark (all threads) and the in-process pairs measure the cost itself. Verdict "
+        f"from those three: {verdict} the {LOGGING_TARGET_PCT:.0f}% target.",
         "",
     ]
 
@@ -1020,6 +1053,7 @@ def main(argv: list[str] | None = None) -> None:
         res["env"] = env_ceiling(budget)
         res["profile"] = profile(budget, tmp)
         res["log_point"] = log_point_cost(200 if args.quick else 2000, tmp)
+        res["log_ab"] = logging_ab(budget, tmp)
     res["replay"] = replay_footprint()
     res["load_end"] = loadavg()
     res["elapsed_s"] = time.perf_counter() - started
