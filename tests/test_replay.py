@@ -3,7 +3,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from dqn_patrol.replay import Batch, ReplayMemory
+from dqn_patrol.replay import Batch, ReplayMemory, sample_indices
 
 
 def fill(mem: ReplayMemory, n: int, start: int = 0) -> None:
@@ -62,3 +62,10 @@ def test_empty_and_bad_capacity():
         ReplayMemory(0, 3, np.random.default_rng(0))
     with pytest.raises(ValueError, match="expected float32"):  # storage that is not rows of this shape
         ReplayMemory(10, 3, np.random.default_rng(0), storage=np.zeros((10, 8), np.float32))
+
+
+@pytest.mark.parametrize("size", [1, 2, 3, 7, 1024, 20000, 2**31 - 1, 2**40])
+def test_sample_indices_stay_inside_the_filled_slots(size):
+    """floor(u * size) for the extreme uniforms 0 and the largest float64 below 1: slots 0 and size - 1."""
+    extremes = np.array([0.0, np.nextafter(1.0, 0.0)])
+    assert sample_indices(extremes, size).tolist() == [0, size - 1]
