@@ -101,7 +101,7 @@ class ReplayMemory:
 
     @property
     def nbytes(self) -> int:
-        return self.capacity * self.bytes_per_transition(self.obs_dim)
+        return int(self.rows.nbytes)  # what the array holds (a batch's column: this memory's share of it)
 
     def __len__(self) -> int:
         return self.size
