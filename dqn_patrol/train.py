@@ -353,7 +353,7 @@ class Trainer:
             "first_greedy_loop_env_step": p.first_greedy_loop_env_step,
             "first_greedy_loop_time_s": p.first_greedy_loop_time_s,
             "stop_reason": p.stop_reason,
-            "replay_bytes_per_transition": ReplayMemory.bytes_per_transition(self.memory.obs.shape[1]),
+            "replay_bytes_per_transition": ReplayMemory.bytes_per_transition(self.memory.obs_dim),
         }
 
     def _finish(self) -> dict[str, Any]:

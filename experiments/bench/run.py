@@ -133,19 +133,22 @@ def _rate(n: float, seconds: float) -> float:
     return n / seconds if seconds > 0 else float("nan")
 
 
-def run_ours(steps: int, seed: int, tmp: Path, *extra: str) -> dict[str, Any]:
-    """One ``python -m dqn_patrol.train`` process; its metrics plus whole-process wall seconds."""
-    run_dir = Path(tempfile.mkdtemp(prefix="ours-", dir=tmp))
-    cmd = [
-        sys.executable,
-        "-m",
-        "dqn_patrol.train",
-        *train_overrides(steps, f"seed={seed}", *extra),
-        f"hydra.run.dir={run_dir}",
-    ]
+def run_train_cli(tmp: Path, prefix: str, overrides: list[str]) -> tuple[Path, str, float, float]:
+    """One ``python -m dqn_patrol.train`` process in a new run dir under ``tmp``; raises if it fails.
+
+    Returns the run dir, the command line (for messages), and the process's wall and CPU seconds.
+    """
+    run_dir = Path(tempfile.mkdtemp(prefix=prefix, dir=tmp))
+    cmd = [sys.executable, "-m", "dqn_patrol.train", *overrides, f"hydra.run.dir={run_dir}"]
     proc, wall, cpu = run_child(cmd)
     if proc.returncode != 0:
         raise RuntimeError(f"{' '.join(cmd)} failed ({proc.returncode}): {proc.stderr.strip()[-2000:]}")
+    return run_dir, " ".join(cmd), wall, cpu
+
+
+def run_ours(steps: int, seed: int, tmp: Path, *extra: str) -> dict[str, Any]:
+    """One ``python -m dqn_patrol.train`` process; its metrics plus whole-process wall seconds."""
+    run_dir, _, wall, cpu = run_train_cli(tmp, "ours-", train_overrides(steps, f"seed={seed}", *extra))
     metrics = json.loads((run_dir / "metrics.json").read_text())
     shutil.rmtree(run_dir, ignore_errors=True)
     op = float(metrics["operation_time_s"])
@@ -254,21 +257,12 @@ def env_ceiling(budget: Budget) -> dict[str, Any]:
 
 def run_batched(budget: Budget, tmp: Path) -> dict[str, Any]:
     """One ``python -m dqn_patrol.train train.num_seeds=K`` process; raises unless it writes K seed directories."""
-    k, steps = budget.batched_k, budget.batched_steps
-    run_dir = Path(tempfile.mkdtemp(prefix="batched-", dir=tmp))
-    cmd = [
-        sys.executable,
-        "-m",
-        "dqn_patrol.train",
-        *train_overrides(steps, f"train.num_seeds={k}"),
-        f"hydra.run.dir={run_dir}",
-    ]
-    proc, wall, cpu = run_child(cmd)
+    k = budget.batched_k
+    overrides = train_overrides(budget.batched_steps, f"train.num_seeds={k}")
+    run_dir, cmd, wall, cpu = run_train_cli(tmp, "batched-", overrides)
     seed_files = [run_dir / f"seed{s}" / "metrics.json" for s in range(k)]
-    if proc.returncode != 0:
-        raise RuntimeError(f"{' '.join(cmd)} failed ({proc.returncode}): {proc.stderr.strip()[-2000:]}")
     if not all(f.exists() for f in seed_files):
-        raise RuntimeError(f"{' '.join(cmd)} wrote no seed directories")
+        raise RuntimeError(f"{cmd} wrote no seed directories")
     ms = [json.loads(f.read_text()) for f in seed_files]
     shutil.rmtree(run_dir, ignore_errors=True)
     return {**_batched_run(ms, wall), "cpu_s": cpu}
