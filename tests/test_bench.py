@@ -51,6 +51,11 @@ def test_quick_bench_writes_every_section(quick_report: tuple[str, dict]) -> Non
     assert "Where a batched run's time goes" in text and breakdown["parts"]["learning step"] > 0
     other = breakdown["parts"]["other (loop body, episode bookkeeping, mu schedule)"]
     assert 0 <= other < breakdown["loop_s"]  # no call timed twice (nested wrappers would make it negative)
+    runs = raw["throughput"]["runs"]  # the batched bound: the same run with learning moved past the budget
+    assert runs["batched"][0]["learn_steps"] == 4 * (300 - 200) // 5  # K = 4, a learning step every 5 after 200
+    assert runs["batched_no_learning"][0]["learn_steps"] == 0
+    assert runs["batched_no_learning"][0]["agent_steps"] == 4 * 300
+    assert "What 50x at K = 4 would take" in text and ceiling["matmul_peak"] > 0
 
 
 @pytest.mark.slow
@@ -73,3 +78,31 @@ def test_sb3_kwargs_match_table1() -> None:
     assert kw["exploration_initial_eps"] == kw["exploration_final_eps"] == 0.1
     assert (kw["learning_rate"], kw["gamma"], kw["batch_size"], kw["buffer_size"]) == (0.01, 0.9, 32, 20000)
     assert Path(ROOT / "experiments" / "bench" / "run.py").exists()
+
+
+def test_learning_step_flops_counts_the_products_by_hand() -> None:
+    from experiments.bench.run import learning_step_flops
+
+    # Widths 3 -> 2 -> 1, one transition: each forward pass is 3*2 + 2*1 = 8 multiply-adds (Target_net on s',
+    # Eval_net on s), dL/dW another 8, dL/dh of the hidden layer 2 (none for the input): 26, or 52 FLOP.
+    assert learning_step_flops((3, 2, 1), 1) == 52
+    assert learning_step_flops((3, 2, 1), 4) == 4 * 52  # every product is linear in the minibatch
+    # A net of the default shape (here 77 -> 64 -> 64 -> 4) on a minibatch of 32: 2.06 MFLOP per agent.
+    assert learning_step_flops((77, 64, 64, 4), 32) == 2 * (
+        3 * 32 * (77 * 64 + 64 * 64 + 64 * 4) + 32 * (64 * 64 + 64 * 4)
+    )
+
+
+def test_goal_budget_splits_a_lockstep() -> None:
+    from experiments.bench.run import goal_budget
+
+    g = goal_budget(
+        k=32, goal_sps=320_000, rest_sps=640_000, greedy_s=10e-6, learn_every=5, learn_s=1e-3, floor_s=150e-6
+    )
+    assert g["lockstep_s"] == pytest.approx(100e-6)  # 32 agent steps at 320k/s
+    assert g["rest_s"] == pytest.approx(50e-6)
+    assert g["left_s"] == pytest.approx(40e-6)  # 100 - 50 - 10
+    assert g["learn_allowed_s"] == pytest.approx(200e-6)  # one learning step per 5 locksteps
+    assert g["speedup_needed"] == pytest.approx(5.0)
+    tight = goal_budget(k=32, goal_sps=320_000, rest_sps=320_000, greedy_s=0, learn_every=5, learn_s=1, floor_s=0)
+    assert tight["learn_allowed_s"] == pytest.approx(0) and tight["speedup_needed"] == float("inf")

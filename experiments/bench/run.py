@@ -37,6 +37,7 @@ import sys
 import tempfile
 import time
 from collections.abc import Callable, Sequence
+from itertools import pairwise
 from pathlib import Path
 from typing import Any
 
@@ -48,6 +49,7 @@ SB3_WORKER = HERE / "sb3_worker.py"
 DEFAULT_OUT = HERE / "results.md"
 LOG_OFF = 10**9  # train.log_every larger than any run's learning steps: TensorBoard gets no scalar at all
 LOGGING_TARGET_PCT = 5.0
+BATCHED_GOAL = 50.0  # issue 5: K = 32 agents at 50x SB3's env steps/s in aggregate
 SUBPROCESS_TIMEOUT_S = 600
 
 # Section titles: tests/test_bench.py checks that each is in results.md.
@@ -65,7 +67,7 @@ SECTIONS = (
 @dataclasses.dataclass(frozen=True)
 class Budget:
     steps: int  # env steps of each training run (ours and SB3)
-    repeats: int  # alternating repeats of ours / SB3 / ours with logging off / batched
+    repeats: int  # alternating repeats of ours / SB3 / ours with logging off / batched (with and without learning)
     env_steps: int  # random-action env steps per env measurement
     env_repeats: int
     batched_k: int  # agents of the batched run
@@ -190,13 +192,14 @@ def run_sb3(steps: int, seed: int, tmp: Path) -> dict[str, Any]:
 
 
 def throughput(budget: Budget, tmp: Path) -> dict[str, Any]:
-    """Sections 1, 3 and 5: ours (default logging), SB3, ours with logging off and the batched mode (K agents),
-    alternating, in rotating order."""
+    """Sections 1, 3 and 5: ours (default logging), SB3, ours with logging off, the batched mode (K agents) and
+    the batched mode without learning steps, alternating, in rotating order."""
     have_sb3 = sb3_available()
     kinds: list[tuple[str, Callable[[int], dict[str, Any]]]] = [
         ("ours", lambda seed: run_ours(budget.steps, seed, tmp)),
         ("ours_log_off", lambda seed: run_ours(budget.steps, seed, tmp, f"train.log_every={LOG_OFF}")),
         ("batched", lambda seed: run_batched(budget, tmp)),  # section 3, side by side with SB3
+        ("batched_no_learning", lambda seed: run_batched(budget, tmp, learning=False)),  # section 3's bound
     ]
     if have_sb3:
         kinds.insert(1, ("sb3", lambda seed: run_sb3(budget.steps, seed, tmp)))
@@ -255,10 +258,17 @@ def env_ceiling(budget: Budget) -> dict[str, Any]:
 # -------------------------------------------------------------------------------------------- batched
 
 
-def run_batched(budget: Budget, tmp: Path) -> dict[str, Any]:
-    """One ``python -m dqn_patrol.train train.num_seeds=K`` process; raises unless it writes K seed directories."""
+def run_batched(budget: Budget, tmp: Path, *, learning: bool = True) -> dict[str, Any]:
+    """One ``python -m dqn_patrol.train train.num_seeds=K`` process; raises unless it writes K seed directories.
+
+    ``learning=False`` moves ``agent.learn_start`` to the end of the budget: the same loop with no replay sample
+    and no learning step, and so no greedy patrol (a check waits for a first learning step). What is left is
+    the rest of the loop (acting, exploration, the env, replay writes, bookkeeping): a bound on what any
+    learning step, however fast, would let the batch reach.
+    """
     k = budget.batched_k
-    overrides = train_overrides(budget.batched_steps, f"train.num_seeds={k}")
+    extra = [] if learning else [f"agent.learn_start={budget.batched_steps}"]
+    overrides = train_overrides(budget.batched_steps, f"train.num_seeds={k}", *extra)
     run_dir, cmd, wall, cpu = run_train_cli(tmp, "batched-", overrides)
     seed_files = [run_dir / f"seed{s}" / "metrics.json" for s in range(k)]
     if not all(f.exists() for f in seed_files):
@@ -271,7 +281,75 @@ def run_batched(budget: Budget, tmp: Path) -> dict[str, Any]:
 def _batched_run(ms: list[dict[str, Any]], wall: float) -> dict[str, float]:
     total = sum(int(m["env_steps"]) for m in ms)
     loop = sum(float(m["operation_time_s"]) for m in ms)  # each seed's share of the batch's wall time
-    return {"agent_steps": total, "loop_s": loop, "wall_s": wall, "loop_sps": total / loop, "wall_sps": total / wall}
+    return {
+        "agent_steps": total,
+        "learn_steps": sum(int(m["total_training_steps"]) for m in ms),
+        "loop_s": loop,
+        "wall_s": wall,
+        "loop_sps": total / loop,
+        "wall_sps": total / wall,
+    }
+
+
+def goal_budget(
+    *,
+    k: int,
+    goal_sps: float,
+    rest_sps: float,
+    greedy_s: float,
+    learn_every: int,
+    learn_s: float,
+    floor_s: float,
+) -> dict[str, float]:
+    """What an aggregate rate of ``goal_sps`` leaves the K agents' replay sample + learning step (seconds).
+
+    One lockstep (one env step of each of the K agents) may take k / goal_sps. The rest of the loop takes
+    k / rest_sps of it (measured without learning) and the greedy patrol checks ``greedy_s`` (per lockstep);
+    what is left, times ``learn_every``, is the most one stacked sample + learning step may take. ``learn_s`` is
+    what it takes now, ``floor_s`` what its matrix products alone take at the core's peak rate.
+    """
+    lockstep = k / goal_sps
+    left = lockstep - k / rest_sps - greedy_s
+    per_learn = left * learn_every
+    return {
+        "lockstep_s": lockstep,
+        "rest_s": k / rest_sps,
+        "greedy_s": greedy_s,
+        "left_s": left,
+        "learn_allowed_s": per_learn,
+        "learn_s": learn_s,
+        "floor_s": floor_s,
+        "speedup_needed": learn_s / per_learn if per_learn > 0 else float("inf"),
+    }
+
+
+def learning_step_flops(sizes: Sequence[int], batch: int) -> int:
+    """Floating-point operations of the matrix products in one agent's learning step (2 per multiply-add).
+
+    For layer widths ``sizes`` and a minibatch of ``batch``: Target_net's forward on s' (eq. 4), Eval_net's
+    forward on s (eq. 5), dL/dW of every layer and dL/dh of every layer but the first (the input needs no
+    gradient). Bias adds, ReLUs, the TD target and the optimizer are left out: this counts the least work.
+    """
+    macs = [fan_in * fan_out for fan_in, fan_out in pairwise(sizes)]
+    forward = batch * sum(macs)
+    return 2 * (forward + forward + forward + batch * sum(macs[1:]))
+
+
+def matmul_peak(repeats: int = 7, n: int = 1024) -> float:
+    """This core's float32 matrix-product rate (FLOP/s): torch on one thread, an n x n product, the fastest of
+    ``repeats``. Large products run the BLAS kernel near its peak; the learning step's small ones cannot beat it.
+    """
+    import torch
+
+    torch.set_num_threads(1)
+    a, b = torch.rand(n, n), torch.rand(n, n)
+    a @ b  # warm-up
+    best = float("inf")
+    for _ in range(repeats):
+        started = time.perf_counter()
+        a @ b
+        best = min(best, time.perf_counter() - started)
+    return 2 * n**3 / best
 
 
 def arithmetic_ceiling(budget: Budget) -> dict[str, Any]:
@@ -336,10 +414,13 @@ def arithmetic_ceiling(budget: Budget) -> dict[str, Any]:
     t_learn, t_act = best[CEILING_SAMPLE] + best[CEILING_LEARN], min(r["act"] for r in rounds)
     per_step = t_learn / a.learn_every + t_act  # seconds of arithmetic per lockstep of K agents
     log(f"arithmetic ceiling K={k}: learning step {t_learn * 1e3:.2f} ms, acting {t_act * 1e6:.0f} µs")
+    peak = matmul_peak()
     return {
         "k": k,
         "learn_every": a.learn_every,
         "batch_size": a.batch_size,
+        "flops": k * learning_step_flops(nets[0].sizes, a.batch_size),  # the K agents' matrix products
+        "matmul_peak": peak,
         "learn_s": t_learn,
         "act_s": t_act,
         "learn_only_sps": k * a.learn_every / t_learn,
@@ -837,7 +918,8 @@ def report(res: dict[str, Any]) -> str:
     if sb3_sps is not None:
         lines += [
             "",
-            f"Against SB3 (one agent, section 1): **{agg / sb3_sps:.1f}x** in aggregate (goal: 50x at K = 32); "
+            f"Against SB3 (one agent, section 1): **{agg / sb3_sps:.1f}x** in aggregate "
+            f"(goal: {BATCHED_GOAL:.0f}x at K = 32); "
             f"one agent alone: **{ours['loop_sps'] / sb3_sps:.2f}x** (goal: 5x).",
         ]
     ce = res["ceiling"]
@@ -878,7 +960,9 @@ def report(res: dict[str, Any]) -> str:
                 if name != CHECKPOINTS
             ],
         ),
+        "",
     ]
+    lines += _goal_lines(res, sb3_sps)
     lines.append("")
 
     pr = res["profile"]
@@ -1012,6 +1096,62 @@ def report(res: dict[str, Any]) -> str:
         )
     lines.append("")
     return "\n".join(lines)
+
+
+def _goal_lines(res: dict[str, Any], sb3_sps: float | None) -> list[str]:
+    """Section 3's last part: what the batched goal would leave the learning step, against the hardware's floor."""
+    ce, bd, runs = res["ceiling"], res["batched_breakdown"], res["throughput"]["runs"]
+    rest = median([r["loop_sps"] for r in runs["batched_no_learning"]])
+    k, us = ce["k"], 1e6
+    floor_s = ce["flops"] / ce["matmul_peak"]
+    head = [
+        f"**What {BATCHED_GOAL:.0f}x at K = {k} would take.** The same batched command with "
+        f"`agent.learn_start={res['budget'].batched_steps}` (no replay sample, no learning step, and so no greedy "
+        f"patrol), in the rotation of section 1: {fmt(rest)} aggregate env steps/s, median of "
+        f"{len(runs['batched_no_learning'])} (per repeat: "
+        + ", ".join(fmt(r["loop_sps"]) for r in runs["batched_no_learning"])
+        + f"). The K agents' matrix products of one learning step (forward passes of eqs. 4 and 5, the gradient of "
+        f"eq. 5) are {ce['flops'] / 1e6:.1f} MFLOP; this core multiplies float32 matrices at "
+        f"{ce['matmul_peak'] / 1e9:.0f} GFLOP/s at best (torch, one thread, 1024 x 1024), so they need "
+        f"{floor_s * us:.0f} µs however they are written.",
+        "",
+    ]
+    if sb3_sps is None:
+        return [*head, "(The budget needs SB3's figure: install the bench extra.)"]
+    g = goal_budget(
+        k=k,
+        goal_sps=BATCHED_GOAL * sb3_sps,
+        rest_sps=rest,
+        greedy_s=bd["parts"][GREEDY_CHECKS] / bd["steps"],
+        learn_every=ce["learn_every"],
+        learn_s=ce["learn_s"],
+        floor_s=floor_s,
+    )
+    rows = [
+        [
+            f"one lockstep at {BATCHED_GOAL:.0f}x SB3 ({fmt(BATCHED_GOAL * sb3_sps)} aggregate steps/s)",
+            f"{g['lockstep_s'] * us:.0f}",
+        ],
+        ["the loop without learning (above)", f"{g['rest_s'] * us:.0f}"],
+        ["greedy patrol checks (the breakdown above)", f"{g['greedy_s'] * us:.0f}"],
+        ["left for the sample + learning step, per lockstep", f"{g['left_s'] * us:.0f}"],
+        [f"... per stacked learning step (x {ce['learn_every']})", f"{g['learn_allowed_s'] * us:.0f}"],
+        ["the stacked sample + learning step now (ceiling above)", f"{g['learn_s'] * us:.0f}"],
+        ["its matrix products alone at this core's peak", f"{g['floor_s'] * us:.0f}"],
+    ]
+    if g["left_s"] <= 0:
+        verdict = "the loop without learning already takes more than the whole lockstep allows"
+    elif g["learn_allowed_s"] < g["floor_s"]:
+        verdict = (
+            "the learning step would have to take less than its matrix products need at this core's peak rate, "
+            "with no bias adds, ReLUs, optimizer or sample at all: not reachable on one core, however it is written"
+        )
+    else:
+        verdict = (
+            f"the learning step would have to be {g['speedup_needed']:.1f}x faster than now, its matrix products "
+            f"then filling {g['floor_s'] / g['learn_allowed_s']:.0%} of it at this core's peak"
+        )
+    return [*head, *table(["per lockstep of the K agents", "µs"], rows), "", f"Verdict: {verdict}."]
 
 
 def _jsonable(x: Any) -> Any:
