@@ -87,10 +87,9 @@ def test_learning_step_flops_counts_the_products_by_hand() -> None:
     # Eval_net on s), dL/dW another 8, dL/dh of the hidden layer 2 (none for the input): 26, or 52 FLOP.
     assert learning_step_flops((3, 2, 1), 1) == 52
     assert learning_step_flops((3, 2, 1), 4) == 4 * 52  # every product is linear in the minibatch
-    # A net of the default shape (here 77 -> 64 -> 64 -> 4) on a minibatch of 32: 2.06 MFLOP per agent.
-    assert learning_step_flops((77, 64, 64, 4), 32) == 2 * (
-        3 * 32 * (77 * 64 + 64 * 64 + 64 * 4) + 32 * (64 * 64 + 64 * 4)
-    )
+    # The default net on ring30's observation, 79 -> 64 -> 64 -> 4, minibatch 32: a forward pass is
+    # 5,056 + 4,096 + 256 = 9,408 multiply-adds a transition (x 3 products, x 32), dL/dh 4,096 + 256 (x 32).
+    assert learning_step_flops((79, 64, 64, 4), 32) == 2_084_864
 
 
 def test_goal_budget_splits_a_lockstep() -> None:

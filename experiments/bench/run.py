@@ -1144,7 +1144,8 @@ def _goal_lines(res: dict[str, Any], sb3_sps: float | None) -> list[str]:
     elif g["learn_allowed_s"] < g["floor_s"]:
         verdict = (
             "the learning step would have to take less than its matrix products need at this core's peak rate, "
-            "with no bias adds, ReLUs, optimizer or sample at all: not reachable on one core, however it is written"
+            "with no bias adds, ReLUs, optimizer or sample at all: with the rest of the loop as it is, not "
+            "reachable on one core however the learning step is written"
         )
     else:
         verdict = (
