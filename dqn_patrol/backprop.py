@@ -51,7 +51,15 @@ def td_target(rewards: np.ndarray, next_q: np.ndarray, terminated: np.ndarray, g
     ``next_q`` is Target_net's (..., A) output for s'. Only a real terminal stops bootstrapping: a truncated
     episode (the step cap) is stored with ``terminated = False``.
     """
-    return rewards + gamma * (~terminated).astype(rewards.dtype) * next_q.max(axis=-1)
+    return rewards + gamma * (~terminated).astype(rewards.dtype) * max_over_actions(next_q)
+
+
+def max_over_actions(q: np.ndarray) -> np.ndarray:
+    """max_a q[..., a]: the same numbers as ``q.max(axis=-1)``, which reduces a short last axis ~10x slower."""
+    best = q[..., 0]
+    for a in range(1, q.shape[-1]):
+        best = np.maximum(best, q[..., a])
+    return best
 
 
 def td_loss_and_grads(

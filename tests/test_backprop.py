@@ -3,9 +3,10 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 import torch
 
-from dqn_patrol.backprop import td_loss_and_grads, td_target
+from dqn_patrol.backprop import max_over_actions, td_loss_and_grads, td_target
 from dqn_patrol.learner import StackedLearner
 from dqn_patrol.networks import QNetwork
 
@@ -15,6 +16,17 @@ def test_td_target_terminal_and_non_terminal():
     next_q = np.array([[2.0, 3.0], [1.0, -4.0], [7.0, 7.0]], np.float32)
     terminated = np.array([True, False, True])
     np.testing.assert_allclose(td_target(rewards, next_q, terminated, 0.9), [1.0, 0.5 + 0.9 * 1.0, -1.0])
+
+
+@pytest.mark.parametrize("n_actions", [1, 2, 4, 7])
+def test_max_over_actions_is_numpys_max(n_actions: int) -> None:
+    q = np.random.default_rng(n_actions).standard_normal((3, 5, n_actions)).astype(np.float32)
+    q[0, 0, -1] = np.inf
+    q[1, 2, 0] = np.nan  # a diverged net: the NaN must reach y, as with q.max, so the loss reports it
+    q[2, 3, :] = -np.inf
+    got, want = max_over_actions(q), q.max(axis=-1)
+    assert got.shape == want.shape and got.dtype == want.dtype
+    np.testing.assert_array_equal(got, want)  # NaNs in the same places, every other entry identical
 
 
 def test_loss_and_gradient_are_autograds():
