@@ -95,13 +95,11 @@ def test_learning_step_flops_counts_the_products_by_hand() -> None:
 def test_goal_budget_splits_a_lockstep() -> None:
     from experiments.bench.run import goal_budget
 
-    g = goal_budget(
-        k=32, goal_sps=320_000, rest_sps=640_000, greedy_s=10e-6, learn_every=5, learn_s=1e-3, floor_s=150e-6
-    )
+    g = goal_budget(k=32, goal_sps=320_000, rest_sps=640_000, greedy_s=10e-6, learn_every=5, learn_s=1e-3)
     assert g["lockstep_s"] == pytest.approx(100e-6)  # 32 agent steps at 320k/s
     assert g["rest_s"] == pytest.approx(50e-6)
     assert g["left_s"] == pytest.approx(40e-6)  # 100 - 50 - 10
     assert g["learn_allowed_s"] == pytest.approx(200e-6)  # one learning step per 5 locksteps
     assert g["speedup_needed"] == pytest.approx(5.0)
-    tight = goal_budget(k=32, goal_sps=320_000, rest_sps=320_000, greedy_s=0, learn_every=5, learn_s=1, floor_s=0)
+    tight = goal_budget(k=32, goal_sps=320_000, rest_sps=320_000, greedy_s=0, learn_every=5, learn_s=1)
     assert tight["learn_allowed_s"] == pytest.approx(0) and tight["speedup_needed"] == float("inf")

@@ -299,26 +299,23 @@ def goal_budget(
     greedy_s: float,
     learn_every: int,
     learn_s: float,
-    floor_s: float,
 ) -> dict[str, float]:
     """What an aggregate rate of ``goal_sps`` leaves the K agents' replay sample + learning step (seconds).
 
     One lockstep (one env step of each of the K agents) may take k / goal_sps. The rest of the loop takes
     k / rest_sps of it (measured without learning) and the greedy patrol checks ``greedy_s`` (per lockstep);
     what is left, times ``learn_every``, is the most one stacked sample + learning step may take. ``learn_s`` is
-    what it takes now, ``floor_s`` what its matrix products alone take at the core's peak rate.
+    what it takes now.
     """
-    lockstep = k / goal_sps
-    left = lockstep - k / rest_sps - greedy_s
+    lockstep, rest = k / goal_sps, k / rest_sps
+    left = lockstep - rest - greedy_s
     per_learn = left * learn_every
     return {
         "lockstep_s": lockstep,
-        "rest_s": k / rest_sps,
+        "rest_s": rest,
         "greedy_s": greedy_s,
         "left_s": left,
         "learn_allowed_s": per_learn,
-        "learn_s": learn_s,
-        "floor_s": floor_s,
         "speedup_needed": learn_s / per_learn if per_learn > 0 else float("inf"),
     }
 
@@ -332,7 +329,7 @@ def learning_step_flops(sizes: Sequence[int], batch: int) -> int:
     """
     macs = [fan_in * fan_out for fan_in, fan_out in pairwise(sizes)]
     forward = batch * sum(macs)
-    return 2 * (forward + forward + forward + batch * sum(macs[1:]))
+    return 2 * (3 * forward + batch * sum(macs[1:]))  # two forward passes and dL/dW cost one forward each
 
 
 def matmul_peak(repeats: int = 7, n: int = 1024) -> float:
@@ -1125,7 +1122,6 @@ def _goal_lines(res: dict[str, Any], sb3_sps: float | None) -> list[str]:
         greedy_s=bd["parts"][GREEDY_CHECKS] / bd["steps"],
         learn_every=ce["learn_every"],
         learn_s=ce["learn_s"],
-        floor_s=floor_s,
     )
     rows = [
         [
@@ -1136,12 +1132,12 @@ def _goal_lines(res: dict[str, Any], sb3_sps: float | None) -> list[str]:
         ["greedy patrol checks (the breakdown above)", f"{g['greedy_s'] * us:.0f}"],
         ["left for the sample + learning step, per lockstep", f"{g['left_s'] * us:.0f}"],
         [f"... per stacked learning step (x {ce['learn_every']})", f"{g['learn_allowed_s'] * us:.0f}"],
-        ["the stacked sample + learning step now (ceiling above)", f"{g['learn_s'] * us:.0f}"],
-        ["its matrix products alone at this core's peak", f"{g['floor_s'] * us:.0f}"],
+        ["the stacked sample + learning step now (ceiling above)", f"{ce['learn_s'] * us:.0f}"],
+        ["its matrix products alone at this core's peak", f"{floor_s * us:.0f}"],
     ]
     if g["left_s"] <= 0:
         verdict = "the loop without learning already takes more than the whole lockstep allows"
-    elif g["learn_allowed_s"] < g["floor_s"]:
+    elif g["learn_allowed_s"] < floor_s:
         verdict = (
             "the learning step would have to take less than its matrix products need at this core's peak rate, "
             "with no bias adds, ReLUs, optimizer or sample at all: with the rest of the loop as it is, not "
@@ -1150,7 +1146,7 @@ def _goal_lines(res: dict[str, Any], sb3_sps: float | None) -> list[str]:
     else:
         verdict = (
             f"the learning step would have to be {g['speedup_needed']:.1f}x faster than now, its matrix products "
-            f"then filling {g['floor_s'] / g['learn_allowed_s']:.0%} of it at this core's peak"
+            f"then filling {floor_s / g['learn_allowed_s']:.0%} of it at this core's peak"
         )
     return [*head, *table(["per lockstep of the K agents", "µs"], rows), "", f"Verdict: {verdict}."]
 
