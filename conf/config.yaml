@@ -3,6 +3,7 @@
 defaults:
   - base_config
   - variant: changeable
+  - algo: dqn
   - _self_
 
 hydra:

@@ -14,11 +14,13 @@ from pathlib import Path
 from hydra.core.config_store import ConfigStore
 from omegaconf import II, MISSING
 
-from dqn_patrol.agent import OPTIMIZERS
+from dqn_patrol.dqn.losses import LOSSES
+from dqn_patrol.dqn.optim import OPTIMIZERS
 from dqn_patrol.env import OBSERVATIONS
 from dqn_patrol.maps import BUILTIN_MAPS
 
 VARIANTS = ("dqn", "mu05", "mu1e6", "changeable")
+ALGOS = ("dqn", "double", "dueling", "nstep", "per", "rainbow_lite")
 
 
 class ConfigError(ValueError):
@@ -78,7 +80,37 @@ class AgentConfig:
     hidden: list[int] = field(default_factory=lambda: [64, 64])
     """Hidden layer widths of Eval_net / Target_net (our choice, the paper gives none)."""
     optimizer: str = "rmsprop"
-    """rmsprop (tutorial code) or adam."""
+    """rmsprop (tutorial code), adam or sgd (eq. (6))."""
+    # ---- the DQN extensions (all off by default: Algorithm 1 as the paper runs it) ----
+    double: bool = False
+    """Double DQN (van Hasselt et al. 2016): Eval_net picks a', Target_net values it in eq. (4)."""
+    dueling: bool = False
+    """Dueling head (Wang et al. 2016): Q = V + A - mean_a A."""
+    loss: str = "mse"
+    """mse (eq. (5)) or huber."""
+    huber_delta: float = 1.0
+    """Where the Huber loss turns from quadratic to linear."""
+    n_step: int = 1
+    """n-step returns: the target bootstraps after up to n rewards (1 = eq. (4))."""
+    prioritized: bool = False
+    """Prioritized replay (Schaul et al. 2016, proportional)."""
+    per_alpha: float = 0.6
+    """Priority exponent alpha (Schaul et al.'s proportional variant)."""
+    per_beta0: float = 0.4
+    """Importance-weight exponent beta at the first learning step, annealed linearly to 1."""
+    per_beta_steps: int = 10000
+    """Learning steps over which beta reaches 1."""
+    per_eps: float = 1e-6
+    """Added to |TD error| so that no transition has priority 0."""
+    tau: float | None = None
+    """Polyak averaging Target_net <- Target_net + tau (Eval_net - Target_net) every learning step; null = hard
+    copy every replace_target_iter learning steps (Figure 2)."""
+    max_grad_norm: float | None = None
+    """Clip each agent's gradient to this 2-norm; null = off."""
+    mask_terminal: bool = True
+    """A terminal stops bootstrapping (Algorithm 1); false bootstraps through it, as the tutorial code does."""
+    autograd: bool = False
+    """Train with the torch-autograd reference learner instead of the hand numpy one (same maths)."""
 
 
 @dataclass
@@ -106,6 +138,8 @@ class TrainConfig:
 
 @dataclass
 class Config:
+    algo: str = "dqn"
+    """The preset of ``conf/algo/`` that set the agent's extensions (a label; the agent.* keys decide)."""
     variant: VariantConfig = field(default_factory=VariantConfig)
     mu: float = II("variant.mu")
     """The bonus of eq. (7); defaults to the variant's, ``mu=FLOAT`` overrides it."""
@@ -171,6 +205,16 @@ def validate(cfg: Config) -> None:
     _check(a.learn_start >= 0, "agent.learn_start", a.learn_start, "must be >= 0")
     _check(len(a.hidden) >= 1 and all(u >= 1 for u in a.hidden), "agent.hidden", a.hidden, "positive widths")
     _check(a.optimizer in OPTIMIZERS, "agent.optimizer", a.optimizer, f"allowed {', '.join(OPTIMIZERS)}")
+    _check(a.loss in LOSSES, "agent.loss", a.loss, f"allowed {', '.join(LOSSES)}")
+    _check(_finite(a.huber_delta) and a.huber_delta > 0, "agent.huber_delta", a.huber_delta, "must be > 0")
+    _check(a.n_step >= 1, "agent.n_step", a.n_step, "must be >= 1")
+    _check(_finite(a.per_alpha) and a.per_alpha >= 0, "agent.per_alpha", a.per_alpha, "must be >= 0")
+    _check(_finite(a.per_beta0) and 0 <= a.per_beta0 <= 1, "agent.per_beta0", a.per_beta0, "must be in [0, 1]")
+    _check(a.per_beta_steps >= 1, "agent.per_beta_steps", a.per_beta_steps, "must be >= 1")
+    _check(_finite(a.per_eps) and a.per_eps > 0, "agent.per_eps", a.per_eps, "must be > 0")
+    _check(a.tau is None or (_finite(a.tau) and 0 < a.tau <= 1), "agent.tau", a.tau, "must be in (0, 1] or null")
+    mg = a.max_grad_norm
+    _check(mg is None or (_finite(mg) and mg > 0), "agent.max_grad_norm", mg, "must be > 0 or null")
     t = cfg.train
     _check(t.max_episodes >= 0, "train.max_episodes", t.max_episodes, "must be >= 0")
     _check(t.max_env_steps is None or t.max_env_steps >= 0, "train.max_env_steps", t.max_env_steps, ">= 0 or null")

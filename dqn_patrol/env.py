@@ -43,7 +43,7 @@ import gymnasium as gym
 import numpy as np
 
 from dqn_patrol.maps import MOVES_4, MOVES_8, Cell, PatrolMap, build_route, crossing, legal_move, load_map
-from dqn_patrol.reward import OBSTACLE_REWARD, TARGET_REWARD, bonus_mask
+from dqn_patrol.reward import bonus_mask, case, reward_table
 
 OBSERVATIONS = ("ptz", "coords")
 
@@ -97,6 +97,16 @@ class PatrolRingEnv(gym.Env[np.ndarray, np.int64]):
         self._restart_patrol()
 
     # ------------------------------------------------------------------------------------------ state
+
+    @property
+    def mu(self) -> float:
+        """The bonus of eq. (7) (settable: the mu schedule changes it during training)."""
+        return self._mu
+
+    @mu.setter
+    def mu(self, value: float) -> None:
+        self._mu = float(value)
+        self._rewards = reward_table(self._mu)
 
     @property
     def grid(self) -> np.ndarray:
@@ -199,17 +209,13 @@ class PatrolRingEnv(gym.Env[np.ndarray, np.int64]):
             raise RuntimeError("step() after the episode terminated: call reset() first")
         self._steps += 1
         nxt = legal_move(self._grid, self._pos, self.moves[int(action)])
-        collision = reached = False
-        if nxt is None:
-            reward, collision = OBSTACLE_REWARD, True
-        else:
+        collision, reached = nxt is None, False
+        if nxt is not None:
             self._winding += crossing(self._pos, nxt, self.route.hole)
             self._pos = nxt
             last = self.segment == len(self.route.targets) - 1
-            if nxt == self.target and (not last or self._winding != 0):
-                reward, reached = TARGET_REWARD, True
-            else:
-                reward = self.mu if self._bonus[nxt] else 0.0
+            reached = nxt == self.target and (not last or self._winding != 0)
+        reward = float(self._rewards[case(collision, reached, nxt is not None and bool(self._bonus[nxt]))])  # eq. (7)
         terminated = collision or reached
         truncated = not terminated and self._steps >= self.max_episode_steps
         loop_done = reached and self.segment == len(self.route.targets) - 1

@@ -10,23 +10,24 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+import torch
 from omegaconf import OmegaConf
 
-from dqn_patrol.agent import DQNAgent
-from dqn_patrol.checkpoint import CheckpointError, load_checkpoint
 from dqn_patrol.config import Config, ConfigError
 from dqn_patrol.env import PatrolRingEnv
 from dqn_patrol.maps import MapError
 from dqn_patrol.patrol import PatrolResult, greedy_patrol
+from dqn_patrol.run.checkpoint import CheckpointError, load_checkpoint
 
 
-def load_policy(path: Path, device: str = "cpu") -> tuple[Config, PatrolRingEnv, DQNAgent]:
-    """The config, a fresh env and the agent of a run directory or checkpoint file."""
-    from dqn_patrol.train import CHECKPOINT, make_agent, make_env
+def load_policy(path: Path, device: str = "cpu") -> tuple[Config, PatrolRingEnv, Callable[[np.ndarray], int]]:
+    """The config, a fresh env and the greedy policy of a run directory or checkpoint file."""
+    from dqn_patrol.run.loop import CHECKPOINT, make_env, make_network
 
     ckpt = path / CHECKPOINT if path.is_dir() else path
     if not ckpt.is_file():
@@ -38,12 +39,18 @@ def load_policy(path: Path, device: str = "cpu") -> tuple[Config, PatrolRingEnv,
         raise CheckpointError(f"checkpoint {ckpt}: its config does not fit this version ({err})") from None
     cfg.device = device
     env = make_env(cfg)
-    agent = make_agent(cfg, env, np.random.default_rng(0))  # only its greedy policy is used
+    net = make_network(cfg, env).to(device)
     try:
-        agent.eval_net.load_state_dict(state["agent"]["eval_net"])
-    except (KeyError, RuntimeError) as err:  # e.g. a network of another shape, from an older version
+        net.load_state_dict(state["seeds"][str(cfg.seed)]["agent"]["eval_net"])
+    except (KeyError, RuntimeError, TypeError) as err:  # e.g. a network of another shape, from an older version
         raise CheckpointError(f"checkpoint {ckpt}: its network does not fit this config ({err})") from None
-    return cfg, env, agent
+
+    def policy(obs: np.ndarray) -> int:
+        """a = argmax_a Q(s, a; theta)."""
+        with torch.no_grad():
+            return int(net(torch.from_numpy(obs).to(device)[None]).argmax(dim=1).item())
+
+    return cfg, env, policy
 
 
 def draw_route(env: PatrolRingEnv, result: PatrolResult, out: Path, title: str = "") -> None:
@@ -80,8 +87,8 @@ def draw_route(env: PatrolRingEnv, result: PatrolResult, out: Path, title: str =
 
 
 def evaluate(path: Path, out: Path | None = None, device: str = "cpu") -> dict[str, Any]:
-    cfg, env, agent = load_policy(path, device)
-    result = greedy_patrol(env, agent.greedy)
+    cfg, env, policy = load_policy(path, device)
+    result = greedy_patrol(env, policy)
     out = out or (path if path.is_dir() else path.parent) / "route.png"
     draw_route(env, result, out, title=f"{cfg.variant.name} (mu={cfg.mu:g}) seed {cfg.seed}:")
     return {

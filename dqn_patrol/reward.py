@@ -15,6 +15,18 @@ import numpy as np
 
 OBSTACLE_REWARD = -1.0
 TARGET_REWARD = 1.0
+# What a move did, as eq. (7) tells the cases apart; every env face computes one of these, then looks it up.
+PLAIN, BONUS, TARGET, COLLISION = 0, 1, 2, 3
+
+
+def reward_table(mu: float) -> np.ndarray:
+    """Eq. (7)'s reward of each case, indexed by PLAIN, BONUS, TARGET, COLLISION (float64)."""
+    return np.array([0.0, mu, TARGET_REWARD, OBSTACLE_REWARD])
+
+
+def case(collision: bool, reached: bool, bonus: bool) -> int:
+    """The case of eq. (7) a move falls in: an obstacle first, then the target, then the bonus cell."""
+    return COLLISION if collision else TARGET if reached else BONUS if bonus else PLAIN
 
 
 def bonus_mask(grid: np.ndarray) -> np.ndarray:
@@ -32,8 +44,6 @@ def reward(grid: np.ndarray, cell: tuple[int, int], target: tuple[int, int], mu:
     """Eq. (7) for the cell the robot moved onto (a direct, unoptimised reading for tests and docs)."""
     h, w = grid.shape
     r, c = cell
-    if not (0 <= r < h and 0 <= c < w) or grid[r, c]:
-        return OBSTACLE_REWARD
-    if cell == target:
-        return TARGET_REWARD
-    return mu if bonus_mask(grid)[r, c] else 0.0
+    collision = not (0 <= r < h and 0 <= c < w) or bool(grid[r, c])
+    bonus = not collision and bool(bonus_mask(grid)[r, c])
+    return float(reward_table(mu)[case(collision, cell == target, bonus)])

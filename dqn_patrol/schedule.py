@@ -1,4 +1,4 @@
-"""The bonus mu over training (section 4.3).
+"""Schedules over learning steps: the bonus mu (section 4.3) and prioritized replay's beta.
 
 Table 2's "changeable mu" is 1e-6 "only in the initial learning" and "adjusted to 0 after training". The
 paper calls fewer than 500 training times "the initial training stage" (section 4.3, Figures 7 and 8), so the
@@ -14,3 +14,8 @@ def mu_at(learn_step: int, mu: float, switch_step: int | None) -> float:
     if switch_step is None or learn_step < switch_step:
         return mu
     return 0.0
+
+
+def per_beta(learn_step: int, beta0: float, anneal_steps: int) -> float:
+    """Prioritized replay's importance exponent: beta0 at step 0, linearly to 1 at ``anneal_steps`` (Schaul et al.)."""
+    return beta0 + (1.0 - beta0) * min(1.0, learn_step / anneal_steps)

@@ -1,7 +1,7 @@
 """K copies of one :class:`~dqn_patrol.env.PatrolRingEnv` stepped together with array operations.
 
 Description
-    The batched trainer (:mod:`dqn_patrol.batched`) runs K seeds in lockstep, each with its own env of one
+    The training loop (:mod:`dqn_patrol.run.loop`) runs K seeds in lockstep, each with its own env of one
     configuration. Stepping K Python envs one by one costs a few µs per env per step (Python calls and
     bookkeeping); this class steps all K rows with a handful of fancy-indexed numpy operations, ~1 µs per env
     at K=32, and reproduces every row's :class:`PatrolRingEnv` bit for bit: the same float32 observations, the
@@ -41,10 +41,10 @@ import numpy as np
 
 from dqn_patrol.env import PatrolRingEnv
 from dqn_patrol.maps import crossing, legal_move
-from dqn_patrol.reward import OBSTACLE_REWARD, TARGET_REWARD
+from dqn_patrol.reward import COLLISION, TARGET, case, reward_table
 
-# Reward codes of the (segment, cell, action) table; the reward is a lookup in [0.0, mu, +1, -1] by code.
-_PLAIN, _BONUS, _TARGET, _COLLISION = 0, 1, 2, 3
+# The (segment, cell, action) table holds eq. (7)'s case of each move (dqn_patrol.reward); the reward is then a
+# lookup in reward_table(mu), the same table the single env reads.
 
 
 def _config_mismatch(env: PatrolRingEnv, ref: PatrolRingEnv) -> str | None:
@@ -102,8 +102,6 @@ class PatrolRingVectorEnv:
         # A scratch copy, so the caller's envs keep their state; it is also the configuration write_state checks.
         self._ref = copy.deepcopy(ref)
         self._build_tables(self._ref)
-        self._lut = np.zeros(4, dtype=np.float64)
-        self._lut[_TARGET], self._lut[_COLLISION] = TARGET_REWARD, OBSTACLE_REWARD
         self.mu = ref.mu
 
         n = len(envs)
@@ -137,7 +135,7 @@ class PatrolRingVectorEnv:
         # Flat over key = segment * H * W + cell, so one gather serves all rows whatever their segment.
         self._next = np.full((n_seg * hw, n_act), -1, dtype=np.intp)
         self._cross = np.zeros((n_seg * hw, n_act), dtype=np.int64)
-        self._code = np.full((n_seg * hw, n_act), _COLLISION, dtype=np.intp)
+        self._code = np.full((n_seg * hw, n_act), COLLISION, dtype=np.intp)
         self._obs = np.zeros((n_seg * hw, self.obs_dim), dtype=np.float32)
         hole = scratch.route.hole
         for s in range(n_seg):
@@ -157,7 +155,7 @@ class PatrolRingVectorEnv:
                         continue
                     self._next[key, a] = nxt[0] * w + nxt[1]
                     self._cross[key, a] = crossing((r, c), nxt, hole)
-                    self._code[key, a] = _BONUS if bonus[nxt] else _PLAIN
+                    self._code[key, a] = case(False, False, bool(bonus[nxt]))
 
     def _read_state(self, row: int, state: dict[str, Any]) -> None:
         seg = int(state["segment"])
@@ -189,7 +187,7 @@ class PatrolRingVectorEnv:
     @mu.setter
     def mu(self, value: float) -> None:
         self._mu = float(value)
-        self._lut[_BONUS] = self._mu  # the reward table reads it: a Python float, stored exactly in float64
+        self._lut = reward_table(self._mu)
 
     @property
     def num_envs(self) -> int:
@@ -237,7 +235,7 @@ class PatrolRingVectorEnv:
         # The last target (S) counts only after driving round the core; nxt = -1 never equals a target.
         reached = (nxt == self._target[seg]) & (~is_last | (self._winding != 0))
         self._pos = np.where(collision, self._pos, nxt)
-        rewards = self._lut[np.where(reached, _TARGET, self._code[key, a])]
+        rewards = self._lut[np.where(reached, TARGET, self._code[key, a])]
         loop_done = reached & is_last
         self._reached = reached & ~is_last
         self._loop_done = loop_done
@@ -272,34 +270,92 @@ class PatrolRingVectorEnv:
         self._reached[rows] = self._loop_done[rows] = self._terminated[rows] = False
         return self._obs[seg * self._hw + pos]
 
-    def write_state(self, row: int, env: PatrolRingEnv) -> None:
-        """Load row ``row``'s state into ``env`` (one of this configuration), as its own play would leave it.
+    def state(self, row: int) -> dict[str, Any]:
+        """Row ``row``'s state as ``PatrolRingEnv.state_dict()`` gives it after the same play."""
+        seg, pos = int(self._seg[row]), int(self._pos[row])
+        return {
+            "segment": seg,
+            "grid": self._grids[seg].copy(),
+            "blocked": self._blockeds[seg].copy(),
+            "seg_winding": int(self._seg_winding[row]),
+            "reached": bool(self._reached[row]),
+            "loop_done": bool(self._loop_done[row]),
+            "pos": divmod(pos, self._w),
+            "winding": int(self._winding[row]),
+            "steps": int(self._steps[row]),
+            "terminated": bool(self._terminated[row]),
+            "mu": self.mu,
+        }
 
-        Afterwards ``env.state_dict()`` equals the single env's: grid, blocked, segment, windings, flags,
-        ``pos`` as a ``(row, col)`` tuple, steps and mu.
-        """
+    def write_state(self, row: int, env: PatrolRingEnv) -> None:
+        """Load row ``row``'s state into ``env`` (one of this configuration), as its own play would leave it."""
         why = _config_mismatch(env, self._ref)
         if why is not None:
             raise ValueError(f"write_state into an env of another configuration: {why}")
-        seg, pos = int(self._seg[row]), int(self._pos[row])
-        env.load_state_dict(
-            {
-                "segment": seg,
-                "grid": self._grids[seg],  # load_state_dict copies
-                "blocked": self._blockeds[seg],
-                "seg_winding": int(self._seg_winding[row]),
-                "reached": bool(self._reached[row]),
-                "loop_done": bool(self._loop_done[row]),
-                "pos": divmod(pos, self._w),
-                "winding": int(self._winding[row]),
-                "steps": int(self._steps[row]),
-                "terminated": bool(self._terminated[row]),
-                "mu": self.mu,
-            }
-        )
+        env.load_state_dict(self.state(row))
 
     def keep(self, rows: Sequence[int]) -> None:
         """Keep only ``rows``, in that order (the batch drops agents that stopped)."""
         idx = np.asarray(rows, dtype=np.intp)
         for name in ("_pos", "_seg", "_winding", "_seg_winding", "_steps", "_reached", "_loop_done", "_terminated"):
             setattr(self, name, getattr(self, name)[idx])
+
+
+class SingleEnvRows:
+    """One :class:`PatrolRingEnv` behind the vector API (K = 1): the training loop's rows when one seed trains.
+
+    It steps the env itself, which for one row is several times cheaper than a row of the table lookups, and
+    gives what :class:`PatrolRingVectorEnv` gives for that env (tests/test_vector_env.py holds the two equal).
+    """
+
+    def __init__(self, env: PatrolRingEnv) -> None:
+        self.env = env
+        self.obs_dim, self.n_actions, self.num_segments = env.obs_dim, env.n_actions, env.num_segments
+
+    @property
+    def mu(self) -> float:
+        return self.env.mu
+
+    @mu.setter
+    def mu(self, value: float) -> None:
+        self.env.mu = float(value)
+
+    @property
+    def num_envs(self) -> int:
+        return 1
+
+    @property
+    def segment(self) -> np.ndarray:
+        return np.array([self.env.segment])
+
+    def observe(self) -> np.ndarray:
+        return self.env.observe()[None]
+
+    def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        obs, reward, terminated, truncated, info = self.env.step(int(actions[0]))
+        return (
+            obs[None],
+            np.array([reward]),
+            np.array([terminated]),
+            np.array([truncated]),
+            np.array([info["loop_completed"]]),
+        )
+
+    def reset(self, rows: np.ndarray) -> np.ndarray:
+        return self.env.reset()[0][None]
+
+    def state(self, row: int) -> dict[str, Any]:
+        return self.env.state_dict()
+
+    def write_state(self, row: int, env: PatrolRingEnv) -> None:
+        if env is not self.env:
+            env.load_state_dict(self.env.state_dict())
+
+    def keep(self, rows: Sequence[int]) -> None:
+        if list(rows) not in ([], [0]):
+            raise ValueError(f"SingleEnvRows has one row, cannot keep {list(rows)}")
+
+
+def env_rows(envs: Sequence[PatrolRingEnv]) -> PatrolRingVectorEnv | SingleEnvRows:
+    """The K envs of a training batch as rows of one vector API."""
+    return SingleEnvRows(envs[0]) if len(envs) == 1 else PatrolRingVectorEnv(envs)

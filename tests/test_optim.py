@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from dqn_patrol.optim import FLOAT32_TINY, OPTIMIZERS, make_optimizer, read_torch_state_dict, torch_state_dict
+from dqn_patrol.dqn.optim import FLOAT32_TINY, OPTIMIZERS, make_optimizer, read_torch_state_dict, torch_state_dict
 
 
 @pytest.mark.parametrize("name", OPTIMIZERS)

@@ -12,9 +12,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from dqn_patrol.checkpoint import load_checkpoint, save_checkpoint
 from dqn_patrol.config import compose_config
-from dqn_patrol.train import CHECKPOINT_FORMAT, Trainer, TrainingError
+from dqn_patrol.run.checkpoint import load_checkpoint, save_checkpoint
+from dqn_patrol.train import CHECKPOINT_FORMAT, Training, TrainingError
 from tests.conftest import PYTHON, ROOT
 
 TIME_KEYS = ("operation_time_s", "first_greedy_loop_time_s")
@@ -182,14 +182,16 @@ def test_resume_with_another_config_is_refused(tmp_path):
 def test_non_finite_loss_stops_with_the_learning_step(tmp_path, monkeypatch):
     cfg = compose_config(["train.max_env_steps=2000", "train.stop_on_loop=false", "train.progress=false"])
     cfg.train.checkpoint_every = 100
-    trainer = Trainer(cfg, tmp_path)
-    real_learn = trainer.agent.learn
+    trainer = Training(cfg, tmp_path)
+    real_learn = trainer.learner.learn
 
-    def learn(batch):
-        loss = real_learn(batch)
-        return float("nan") if trainer.agent.learn_steps == 30 else loss
+    def learn(batch, weights=None):
+        result = real_learn(batch, weights)
+        if trainer.learner.learn_steps == 30:
+            result.losses[:] = np.nan
+        return result
 
-    monkeypatch.setattr(trainer.agent, "learn", learn)
+    monkeypatch.setattr(trainer.learner, "learn", learn)
     with pytest.raises(TrainingError, match="learning step 30"):
         trainer.run()
     assert (tmp_path / "checkpoint.pt").exists() and not (tmp_path / "metrics.json").exists()

@@ -12,14 +12,11 @@ import numpy as np
 import pytest
 import yaml
 
-from dqn_patrol.table2 import (
-    aggregate,
-    bootstrap_mean,
-    bootstrap_ratio,
-    group_label,
-    load_sweep,
-    verdict,
-)
+from dqn_patrol.analysis.aggregate import aggregate
+from dqn_patrol.analysis.claims import verdict
+from dqn_patrol.analysis.jobs import group_label
+from dqn_patrol.analysis.stats import bootstrap_mean, bootstrap_ratio
+from dqn_patrol.analysis.sweep import load_sweep
 from tests.conftest import PYTHON, ROOT
 
 TINY = ["train.max_env_steps=300", "train.stop_on_loop=false", "train.progress=false"]

@@ -76,22 +76,22 @@ def test_variants_set_mu_and_the_switch():
 def test_changeable_mu_switches_to_zero_in_the_env(tmp_path):
     cfg = compose_config(["train.max_env_steps=400", "train.stop_on_loop=false", "train.progress=false"])
     cfg.variant.mu_switch_step = 10
-    from dqn_patrol.train import Trainer
+    from dqn_patrol.train import Training
 
-    trainer = Trainer(cfg, tmp_path)
+    trainer = Training(cfg, tmp_path)
     trainer.run()
-    assert trainer.agent.learn_steps == 40 and trainer.env.mu == 0.0
+    assert trainer.learner.learn_steps == 40 and trainer.seeds[0].env.mu == 0.0
     cfg.variant.mu_switch_step = 1000
-    other = Trainer(cfg, tmp_path / "b")
+    other = Training(cfg, tmp_path / "b")
     (tmp_path / "b").mkdir()
     other.run()
-    assert other.env.mu == 1e-6
+    assert other.seeds[0].env.mu == 1e-6
 
 
 def test_same_seed_same_run_different_seed_different_run(tmp_path):
     def run(name: str, seed: int) -> tuple[dict, np.ndarray]:
         cfg = compose_config([f"seed={seed}", *TINY])
-        m = train(cfg, tmp_path / name)
+        (m,) = train(cfg, tmp_path / name)
         m.pop("operation_time_s")
         m.pop("first_greedy_loop_time_s")
         return m, np.load(tmp_path / name / "losses.npy")
@@ -105,7 +105,7 @@ def test_same_seed_same_run_different_seed_different_run(tmp_path):
 @pytest.mark.slow
 def test_learning_default_changeable_run_patrols_ring30(tmp_path):
     """The issue's learning test: `python -m dqn_patrol.train` as it is, the greedy policy completes the loop."""
-    m = train(compose_config(["train.progress=false"]), tmp_path / "learn")
+    (m,) = train(compose_config(["train.progress=false"]), tmp_path / "learn")
     assert m["eval_loop_completed"], m
     assert m["eval_collisions"] == 0 and m["eval_segments_reached"] == 16
     assert m["stop_reason"] == "greedy_loop_completed"
@@ -114,5 +114,5 @@ def test_learning_default_changeable_run_patrols_ring30(tmp_path):
 @pytest.mark.slow
 def test_learning_on_an_unseen_small_map(tmp_path, write_map):
     path = write_map(SMALL_RING)
-    m = train(compose_config([f"env.map={path}", "env.segments=6", "train.progress=false"]), tmp_path / "small")
+    (m,) = train(compose_config([f"env.map={path}", "env.segments=6", "train.progress=false"]), tmp_path / "small")
     assert m["eval_loop_completed"], m

@@ -270,3 +270,22 @@ def test_grid_not_implied_by_the_segment_is_refused():
         PatrolRingVectorEnv([PatrolRingEnv(), env])
     with pytest.raises(ValueError, match="at least one"):
         PatrolRingVectorEnv([])
+
+
+def test_single_env_rows_give_what_one_vector_row_gives():
+    """K = 1 of the training loop steps the env itself (SingleEnvRows): the same numbers as a vector row."""
+    from dqn_patrol.vector_env import SingleEnvRows
+
+    one, row = SingleEnvRows(PatrolRingEnv(mu=1e-6)), PatrolRingVectorEnv([PatrolRingEnv(mu=1e-6)])
+    rng = np.random.default_rng(0)
+    np.testing.assert_array_equal(one.observe(), row.observe())
+    for t in range(3000):
+        if t == 1500:
+            one.mu = row.mu = 0.5
+        a = rng.integers(4, size=1)
+        for x, y in zip(one.step(a), row.step(a), strict=True):
+            np.testing.assert_array_equal(x, y)
+        if one.env._terminated or one.env._steps >= one.env.max_episode_steps:
+            np.testing.assert_array_equal(one.reset(np.array([0])), row.reset(np.array([0])))
+        np.testing.assert_array_equal(one.segment, row.segment)
+    assert {k: str(v) for k, v in one.state(0).items()} == {k: str(v) for k, v in row.state(0).items()}

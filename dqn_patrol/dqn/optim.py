@@ -1,6 +1,6 @@
 """The optimizers of eq. (6), by hand, on one flat float32 buffer of parameters.
 
-Every parameter of every agent lives in one flat numpy array (see :class:`dqn_patrol.learner.Layout`), so one
+Every parameter of every agent lives in one flat numpy array (see :class:`dqn_patrol.dqn.learner.Layout`), so one
 step of any of these optimizers is a handful of whole-buffer in-place operations, whatever the number of layers
 or agents. The operations are torch's in-place tensor ops on zero-copy views of the numpy buffers: the same
 kernels ``torch.optim`` runs (so the updates are torch.optim's bit for bit, which tests/test_optim.py checks),

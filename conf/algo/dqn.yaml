@@ -1,0 +1,3 @@
+# @package _global_
+# Algorithm 1 as the paper runs it: no extension (the default).
+algo: dqn

@@ -1,0 +1,46 @@
+"""One sweep in, every output out: ``runs.csv``, ``table2.md``, ``loss_curves.png``, ``metrics.png`` and
+``route.png``, each written beside itself then renamed, so that a reader never sees half a file."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+from dqn_patrol.analysis.figures import plot_loss_curves, plot_metrics
+from dqn_patrol.analysis.jobs import Job, ordered_groups
+from dqn_patrol.analysis.report import runs_csv, table2_markdown
+from dqn_patrol.analysis.route import draw_route
+from dqn_patrol.analysis.stats import RESAMPLES
+from dqn_patrol.analysis.sweep import METRICS_FILE, load_sweep
+
+
+def _atomic_bytes(path: Path, data: bytes) -> None:
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_bytes(data)
+    os.replace(tmp, path)
+
+
+def _columns(jobs: list[Job]) -> list[str]:
+    """The finished groups in Table 2's order, then the groups in which every job failed."""
+    finished = {j.group for j in jobs if j.finished}
+    return ordered_groups([j for j in jobs if j.finished]) + sorted({j.group for j in jobs} - finished)
+
+
+def aggregate(sweep: Path, out: Path, resamples: int = RESAMPLES, seed: int = 0) -> list[Job]:
+    """Read the sweep and write every output; raises ``FileNotFoundError`` when no job finished."""
+    jobs = load_sweep(sweep) if sweep.is_dir() else []
+    if not any(j.finished for j in jobs):
+        n = len(jobs)
+        raise FileNotFoundError(
+            f"no finished job under {sweep} ({n} job dir{'s' * (n != 1)} found, none holding {METRICS_FILE})"
+        )
+    out.mkdir(parents=True, exist_ok=True)
+    groups = _columns(jobs)
+    _atomic_bytes(out / "runs.csv", runs_csv(jobs, sweep).encode())
+    plot_loss_curves(jobs, groups, out / "loss_curves.png")
+    plot_metrics(jobs, groups, out / "metrics.png", resamples, seed)
+    route = draw_route(jobs, out / "route.png", sweep)
+    if route.startswith("not drawn"):
+        (out / "route.png").unlink(missing_ok=True)  # never leave an older sweep's route beside this table
+    _atomic_bytes(out / "table2.md", table2_markdown(jobs, groups, sweep, resamples, seed, route).encode())
+    return jobs

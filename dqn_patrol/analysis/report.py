@@ -1,0 +1,166 @@
+"""The text outputs: ``runs.csv`` (one row per job) and ``table2.md`` (Table 2 beside the paper's, the claims of
+section 4.3 with their verdicts, the failed jobs, the figures)."""
+
+from __future__ import annotations
+
+import csv
+import io
+import math
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from dqn_patrol.analysis.claims import claims
+from dqn_patrol.analysis.jobs import Job
+from dqn_patrol.analysis.paper import PAPER_HEADER, paper_cell
+from dqn_patrol.analysis.sweep import relative
+from dqn_patrol.analysis.table import TABLE_METRICS, format_cell, summarise
+from dqn_patrol.convergence import DROP_FRAC, RTOL, TAIL_FRAC, WINDOW
+
+DERIVED_COLUMNS = ("convergence_step", "loss_at_convergence", "learning_steps", "learn_steps_to_loop_or_end")
+
+
+def runs_csv(jobs: Sequence[Job], sweep: Path) -> str:
+    """One row per job, finished or failed: how it ran, its derived values, then every metric any run has."""
+    metric_keys = sorted({k for j in jobs if j.metrics for k in j.metrics})
+    head = ["job", "status", "group", "variant", "seed", "overrides", "max_env_steps", "note", *DERIVED_COLUMNS]
+    head += [k for k in metric_keys if k not in head]
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(head)
+    for j in jobs:
+        base: dict[str, Any] = {
+            "job": relative(j.path, sweep),
+            "status": "finished" if j.finished else "failed",
+            "group": j.group,
+            "variant": j.variant,
+            "seed": j.seed,
+            "overrides": " ".join(j.overrides),
+            "max_env_steps": j.max_env_steps,
+            "note": j.reason,
+        }
+        row = [base[k] if k in base else j.value(k) for k in head]
+        w.writerow(["" if x is None else x for x in row])
+    return buf.getvalue()
+
+
+def _md_row(label: str, cells: Sequence[str]) -> str:
+    return f"| {label} | " + " | ".join(cells) + " |"
+
+
+def _budgets(jobs: Sequence[Job], group: str) -> str:
+    caps = sorted({j.max_env_steps for j in jobs if j.group == group}, key=lambda c: (c is None, c or 0))
+    return ", ".join("none" if c is None else str(c) for c in caps)
+
+
+def _stop_reasons(jobs: Sequence[Job], group: str) -> str:
+    counts: dict[str, int] = {}
+    for j in jobs:
+        if j.group == group:
+            key = str(j.value("stop_reason")) if j.finished else "failed"
+            counts[key] = counts.get(key, 0) + 1
+    return ", ".join(f"{k}: {n}" for k, n in sorted(counts.items()))
+
+
+def _intro(jobs: Sequence[Job], sweep: Path, resamples: int, seed: int) -> list[str]:
+    finished = sum(j.finished for j in jobs)
+    return [
+        "# Table 2: ours beside the paper's",
+        "",
+        f"Sweep `{sweep}`: {finished} runs finished, {len(jobs) - finished} failed.",
+        f"Cells: mean [95% percentile bootstrap interval, {resamples} resamples, seed {seed}] (runs with a value /"
+        " finished runs). Paper rows are Table 2 of Zheng et al. (2022). Operation time: a run's own wall time, or"
+        " in a batched job (`train.num_seeds`) the seed's share of the batch's wall time (README, note 12); neither"
+        " is comparable with the paper's seconds.",
+    ]
+
+
+def _table_section(jobs: Sequence[Job], groups: Sequence[str], resamples: int, seed: int) -> list[str]:
+    table = summarise(jobs, groups, resamples, seed)
+    lines = [
+        "| | " + " | ".join(groups) + " |",
+        "|---|" + "---|" * len(groups),
+        _md_row("paper column", [PAPER_HEADER.get(g, "(ablation)") for g in groups]),
+    ]
+    for m in TABLE_METRICS:
+        lines.append(_md_row(f"{m.label}, ours", [format_cell(table[m.key][g], m.fmt) for g in groups]))
+        if m.paper_key:
+            lines.append(_md_row(f"{m.label}, paper", [paper_cell(g, m.paper_key) for g in groups]))
+    lines.append(_md_row("Env-step budget", [_budgets(jobs, g) for g in groups]))
+    lines.append(_md_row("Stop reasons", [_stop_reasons(jobs, g) for g in groups]))
+    return [
+        *lines,
+        "",
+        "Convergence step: first learning step after which the moving average of the loss over "
+        f"{WINDOW} steps stays within max({RTOL:g} × L, {DROP_FRAC:g} × (peak − L)) of its final level L (the "
+        f"median of its last {TAIL_FRAC:.0%}); undefined for a curve that never settles or is shorter than "
+        f"{3 * WINDOW} steps (`dqn_patrol/convergence.py`). Loss at convergence: mean loss from there to the end. "
+        "A run capped by its env-step budget has total training steps at the cap and no first greedy loop.",
+    ]
+
+
+def _fmt_ci(ci: tuple[float, float] | None) -> str:
+    return f"[{ci[0]:.3g}, {ci[1]:.3g}]" if ci else "n/a"
+
+
+def _claims_section(jobs: Sequence[Job], resamples: int, seed: int) -> list[str]:
+    lines = [
+        "## Claims of section 4.3",
+        "",
+        "Ratios of group means; the interval resamples both groups' runs independently. Verdict: supported when"
+        " the interval excludes 1 on the claimed side; not supported when it lies on the other side, or holds 1"
+        " but excludes the claimed value; inconclusive otherwise.",
+        "",
+        "| Claim | Paper | Ours: measured as | Ratio | 95% CI | n | Claimed value in CI | Verdict |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for c in claims(jobs, resamples, seed):
+        inside = "" if c.claimed is None or c.ci is None else ("yes" if c.ci[0] <= c.claimed <= c.ci[1] else "no")
+        ratio = f"{c.ratio:.3g}" if math.isfinite(c.ratio) else "n/a"
+        lines.append(
+            f"| {c.label} | {c.paper} | {c.operationalisation} | {ratio} | {_fmt_ci(c.ci)} | {c.n} | {inside} | "
+            f"{c.verdict} |"
+        )
+    return lines
+
+
+def _failed_section(jobs: Sequence[Job], sweep: Path) -> list[str]:
+    """The failed jobs, then the finished runs that carry a note (e.g. no readable loss curve)."""
+    failed = [j for j in jobs if not j.finished]
+    lines = ["## Failed jobs", ""]
+    if failed:
+        lines += ["| Job | Group | Overrides | Why |", "|---|---|---|---|"]
+        lines += [
+            f"| `{relative(j.path, sweep)}` | {j.group} | `{' '.join(j.overrides)}` | {j.reason} |" for j in failed
+        ]
+    else:
+        lines.append("None.")
+    notes = [j for j in jobs if j.finished and j.reason]
+    if notes:
+        lines += ["", "Finished runs with a note:", ""]
+        lines += [f"- `{relative(j.path, sweep)}`: {j.reason}" for j in notes]
+    return lines
+
+
+def _figures_section(route: str) -> list[str]:
+    return [
+        "## Figures",
+        "",
+        "- `loss_curves.png`: Figures 7 and 8, loss vs learning step per group (median, interquartile band).",
+        "- `metrics.png`: the metrics above with their intervals, the paper's values as red crosses.",
+        f"- `route.png`: Figure 9, {route}.",
+    ]
+
+
+def table2_markdown(
+    jobs: Sequence[Job], groups: Sequence[str], sweep: Path, resamples: int, seed: int, route: str
+) -> str:
+    """The whole of ``table2.md``; ``route`` says what ``route.png`` shows, or why it was not drawn."""
+    sections = [
+        _intro(jobs, sweep, resamples, seed),
+        _table_section(jobs, groups, resamples, seed),
+        _claims_section(jobs, resamples, seed),
+        _failed_section(jobs, sweep),
+        _figures_section(route),
+    ]
+    return "\n\n".join("\n".join(s) for s in sections) + "\n"

@@ -1,0 +1,442 @@
+"""The one training loop: Algorithm 1 for K >= 1 seeds in lockstep (a single run is K = 1).
+
+Seed k is the single run with seed ``cfg.seed + k``: its own env, replay memory column, Eval_net, Target_net,
+optimizer state and random streams, initialised as that single run initialises them. What the seeds share is
+the arithmetic (one stacked learner, one vector of envs, one replay array) and the clock: every seed still
+training has taken the same number of env and learning steps, so learning, the Target_net copy and the mu
+schedule happen for all at the same step. A seed stops on its own budget, on a completed greedy patrol or at
+``max_env_steps``; its results are written then and it leaves the batch.
+
+Files. A single run writes into its run dir; a batch writes seed s into ``run_dir/seed{s}``: ``metrics.json``,
+``losses.npy``, ``tb/`` and a finished ``checkpoint.pt``. ``train.checkpoint_every=N`` saves the whole batch
+(every seed still training) into ``run_dir/checkpoint.pt`` every N env steps; the same command on the same run
+dir resumes it exactly, reporting the seeds that finished.
+
+Times. While n seeds train, each is charged 1/n of every wall second; its ``operation_time_s`` is its charge.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import sys
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from omegaconf import OmegaConf
+
+from dqn_patrol.config import Config, ConfigError, validate
+from dqn_patrol.dqn.learner import flush_denormals, make_learner
+from dqn_patrol.dqn.network import QNetwork
+from dqn_patrol.dqn.replay import ReplayMemory
+from dqn_patrol.env import PatrolRingEnv
+from dqn_patrol.patrol import greedy_patrol
+from dqn_patrol.run.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
+from dqn_patrol.run.record import METRICS, Progress, log_learn, metrics, write_results
+from dqn_patrol.schedule import mu_at, per_beta
+from dqn_patrol.vector_env import PatrolRingVectorEnv, SingleEnvRows, env_rows
+
+CHECKPOINT = "checkpoint.pt"
+# 3: one loop for K seeds; a checkpoint holds {seed: state}, the replay rows with their flags and priorities.
+CHECKPOINT_FORMAT = 3
+RESUME_FREE_KEYS = ("train.progress", "device")  # change how a run is shown or placed, not what it computes
+DIVERGED = "loss_not_finite"  # a stop that writes no results and fails the run at its end
+
+
+class TrainingError(RuntimeError):
+    """A fault during training (a loss that is no longer finite)."""
+
+
+def make_env(cfg: Config) -> PatrolRingEnv:
+    e = cfg.env
+    return PatrolRingEnv(
+        map=e.map,
+        mu=cfg.mu,
+        segments=e.segments,
+        observation=e.observation,
+        actions=e.actions,
+        view_size=e.view_size,
+        max_episode_steps=e.max_episode_steps,
+        map_seed=e.map_seed,
+        obstacles=e.obstacles,
+    )
+
+
+def make_network(cfg: Config, env: PatrolRingEnv) -> QNetwork:
+    a = cfg.agent
+    return QNetwork(env.obs_dim, env.n_actions, a.hidden, a.dueling)
+
+
+def seeded_generators(seed: int) -> tuple[np.random.Generator, np.random.Generator]:
+    """One independent stream per component (replay sampling, exploration), all from the one seed."""
+    replay_seq, explore_seq = np.random.SeedSequence(seed).spawn(2)
+    return np.random.default_rng(replay_seq), np.random.default_rng(explore_seq)
+
+
+def config_dict(cfg: Config) -> dict[str, Any]:
+    return OmegaConf.to_container(OmegaConf.structured(cfg), resolve=True)  # type: ignore[return-value]
+
+
+def _flat(d: dict[str, Any], prefix: str = "") -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for k, v in d.items():
+        out.update(_flat(v, f"{prefix}{k}.") if isinstance(v, dict) else {f"{prefix}{k}": v})
+    return out
+
+
+def config_mismatch(saved: dict[str, Any], current: dict[str, Any]) -> str | None:
+    a, b = _flat(saved), _flat(current)
+    for key in sorted(set(a) | set(b)):
+        if key not in RESUME_FREE_KEYS and a.get(key) != b.get(key):
+            return f"{key}={b.get(key)} (the checkpoint has {a.get(key)})"
+    return None
+
+
+def read_checkpoint(path: Path, cfg: Config, run_dir: Path) -> dict[str, Any]:
+    """A checkpoint of this version written for ``cfg``, or a one-line error naming what is wrong."""
+    state = load_checkpoint(path)
+    if state.get("format") != CHECKPOINT_FORMAT:
+        raise CheckpointError(
+            f"checkpoint {path} has format {state.get('format')}, expected {CHECKPOINT_FORMAT}: it was written "
+            "by another version of dqn_patrol; delete its run dir (or use a new one) to train again"
+        )
+    mismatch = config_mismatch(state.get("config", {}), config_dict(cfg))
+    if mismatch:
+        raise ConfigError(f"{mismatch}: {run_dir} holds a run with another config; use a new run dir")
+    if not isinstance(state.get("seeds"), dict):
+        raise CheckpointError(f"checkpoint {path} does not hold a complete training state (no seeds)")
+    return state
+
+
+@dataclass
+class Seed:
+    """One seed of the batch: what is not an array row of the learner, the envs or the replay memory."""
+
+    cfg: Config  # the single run's config (seed = this seed)
+    column: int  # its replay memory column
+    run_dir: Path
+    env: PatrolRingEnv  # its training env (the rows hand its state back at a checkpoint or a stop)
+    eval_env: PatrolRingEnv  # greedy patrols run here, never disturbing the training curriculum
+    explore_rng: np.random.Generator
+    progress: Progress = field(default_factory=Progress)
+    writer: Any = None
+    charged: float = 0.0  # wall seconds charged up to the last change of the active set
+
+
+class Training:
+    """K runs of Algorithm 1 in lockstep; :meth:`run` trains (or resumes) them and returns each seed's metrics."""
+
+    def __init__(self, cfg: Config, run_dir: Path) -> None:
+        validate(cfg)
+        self.cfg, self.run_dir = cfg, run_dir
+        k = cfg.train.num_seeds
+        torch.set_num_threads(1)  # a tiny network: threads only add overhead and nondeterminism
+        self.seeds: list[Seed] = []
+        nets, replay_rngs = [], []
+        for column in range(k):
+            s = cfg.seed + column
+            scfg = dataclasses.replace(cfg, seed=s)
+            torch.manual_seed(s)  # Eval_net's random initial weights (Algorithm 1, line 2)
+            env, eval_env = make_env(scfg), make_env(scfg)
+            replay_rng, explore_rng = seeded_generators(s)
+            replay_rngs.append(replay_rng)
+            nets.append(make_network(scfg, env))
+            seed_dir = run_dir if k == 1 else run_dir / f"seed{s}"
+            self.seeds.append(Seed(scfg, column, seed_dir, env, eval_env, explore_rng))
+        self.obs_dim, self.n_actions = self.seeds[0].env.obs_dim, self.seeds[0].env.n_actions
+        self.replay = ReplayMemory(k, cfg.agent, self.obs_dim, replay_rngs)  # D with capacity N, per seed
+        self.learner = make_learner(nets, cfg.agent, cfg.device)
+        self.active: list[Seed] = []  # the seeds training, in learner / env row order
+        self.env_steps = 0
+        self.results: dict[int, dict[str, Any]] = {}
+        self.failures: list[str] = []
+        self.phase_start = 0.0
+        self.envs: PatrolRingVectorEnv | SingleEnvRows
+
+    # ------------------------------------------------------------------------------------ start and resume
+
+    def _start(self) -> dict[int, dict[str, Any]]:
+        """Report finished seeds, restore the batch checkpoint if there is one; returns the states restored."""
+        ckpt = self.run_dir / CHECKPOINT
+        batch: dict[str, Any] | None = None
+        for seed in self.seeds:
+            path = seed.run_dir / CHECKPOINT
+            if path.exists():
+                state = read_checkpoint(path, seed.cfg, seed.run_dir)
+                if state.get("finished"):
+                    self._report_finished(seed, state)
+                elif path == ckpt:
+                    batch = state
+                else:
+                    raise CheckpointError(f"{path} is not a finished run: delete {seed.run_dir} to train it again")
+            elif (seed.run_dir / METRICS).exists():
+                raise CheckpointError(f"{seed.run_dir} holds {METRICS} but no {CHECKPOINT}: refusing to train over it")
+        if batch is None and len(self.seeds) > 1 and ckpt.exists():
+            state = read_checkpoint(ckpt, self.cfg, self.run_dir)
+            batch = None if state.get("finished") else state
+        restored: dict[int, dict[str, Any]] = {}
+        if batch is not None:
+            self.env_steps = int(batch["env_steps"])
+            for seed in self.seeds:
+                if seed.cfg.seed in self.results:
+                    continue
+                if str(seed.cfg.seed) not in batch["seeds"]:
+                    raise CheckpointError(f"checkpoint {ckpt} does not hold seed {seed.cfg.seed}; use a new run dir")
+                restored[seed.cfg.seed] = batch["seeds"][str(seed.cfg.seed)]
+        return restored
+
+    def _report_finished(self, seed: Seed, state: dict[str, Any]) -> None:
+        print(f"run already finished: {seed.run_dir} (delete {CHECKPOINT} to train again)", file=sys.stderr)
+        result: dict[str, Any] = state["metrics"]
+        if not (seed.run_dir / METRICS).exists() or not (seed.run_dir / "losses.npy").exists():
+            losses = state["seeds"][str(seed.cfg.seed)]["progress"]["losses"]
+            write_results(seed.run_dir, losses, result)
+        self.results[seed.cfg.seed] = result
+
+    def _restore(self, row: int, seed: Seed, state: dict[str, Any]) -> None:
+        try:
+            self.learner.load_agent_state(row, state["agent"])
+            seed.explore_rng.bit_generator.state = state["explore_rng"]
+            self.replay.load_state_dict(seed.column, state["replay"])
+            seed.env.load_state_dict(state["env"])
+            seed.progress = Progress(**state["progress"])
+        except (KeyError, TypeError, ValueError, RuntimeError) as err:
+            raise CheckpointError(
+                f"checkpoint {self.run_dir / CHECKPOINT} does not hold a complete training state ({err})"
+            ) from None
+        seed.charged = seed.progress.elapsed_s
+
+    def seed_state(self, row: int, seed: Seed, *, finished: bool) -> dict[str, Any]:
+        """Everything seed ``seed`` (at row ``row``) needs to go on; a finished one's leaves out the replay memory."""
+        return {
+            "agent": self.learner.agent_state(row),
+            "explore_rng": seed.explore_rng.bit_generator.state,
+            "replay": None if finished else self.replay.state_dict(seed.column),
+            "env": self.envs.state(row),
+            "progress": asdict(seed.progress),
+        }
+
+    def save(self) -> None:
+        """The whole batch, every seed still training, at this env step (atomic)."""
+        now = time.perf_counter()
+        for seed in self.active:
+            seed.progress.elapsed_s = self._charge(seed, now)
+        state = {
+            "format": CHECKPOINT_FORMAT,
+            "config": config_dict(self.cfg),
+            "finished": False,
+            "env_steps": self.env_steps,
+            "seeds": {str(s.cfg.seed): self.seed_state(j, s, finished=False) for j, s in enumerate(self.active)},
+        }
+        for seed in self.active:
+            seed.writer.flush()  # every point up to the checkpoint is on disk: a resumed run re-logs only later ones
+        save_checkpoint(self.run_dir / CHECKPOINT, state)
+
+    # ------------------------------------------------------------------------------------------ the run
+
+    def run(self) -> list[dict[str, Any]]:
+        from torch.utils.tensorboard import SummaryWriter  # deferred: it costs a second to import
+
+        restored = self._start()
+        self.active = [s for s in self.seeds if s.cfg.seed not in self.results]
+        if not self.active:
+            return [self.results[s.cfg.seed] for s in self.seeds]
+        self.learner.keep([s.column for s in self.active])
+        for row, seed in enumerate(self.active):
+            seed.run_dir.mkdir(parents=True, exist_ok=True)
+            tb = seed.run_dir / "tb"
+            purge: int | None = None
+            if seed.cfg.seed in restored:
+                self._restore(row, seed, restored[seed.cfg.seed])
+                purge = self.learner.learn_steps + 1  # hide what a killed run logged after its last checkpoint
+            elif tb.exists() and any(tb.iterdir()):
+                print(
+                    f"{seed.run_dir}: an earlier run left no checkpoint; starting again from scratch "
+                    "(its TensorBoard curves are hidden; train.checkpoint_every=N makes a run resumable)",
+                    file=sys.stderr,
+                )
+                purge = 0
+            seed.writer = SummaryWriter(str(tb), purge_step=purge)
+        if restored:
+            print(f"resuming {self.run_dir} at env step {self.env_steps}", file=sys.stderr)
+        bar = self._progress_bar()
+        try:
+            with flush_denormals():
+                self._loop(bar, fresh=not restored)
+        finally:
+            for seed in self.active:
+                seed.writer.close()
+            if bar is not None:
+                bar.close()
+        if self.failures:
+            kept = f", the last checkpoint in {self.run_dir} is kept" if self.cfg.train.checkpoint_every else ""
+            if len(self.seeds) == 1:
+                raise TrainingError(f"{self.failures[0]}; stopped{kept} (try a smaller agent.lr)")
+            others = f"the other seeds are in {self.run_dir}" if len(self.failures) < len(self.seeds) else "none left"
+            raise TrainingError("; ".join(self.failures) + f" (no results for them; {others}{kept})")
+        if len(self.seeds) > 1 and (self.run_dir / CHECKPOINT).exists():
+            (self.run_dir / CHECKPOINT).unlink()  # every seed is in its own dir now
+        return [self.results[s.cfg.seed] for s in self.seeds]
+
+    def _loop(self, bar: Any, fresh: bool) -> None:
+        cfg = self.cfg
+        a, t = cfg.agent, cfg.train
+        eps = a.epsilon_greedy
+        if t.max_episodes <= 0:
+            self.envs = env_rows([s.env for s in self.active])
+            self._stop(dict.fromkeys(range(len(self.active)), "max_episodes"))
+            return
+        if fresh:
+            for seed in self.active:
+                seed.env.reset()  # s_1: the first segment's start (section 3.2)
+                seed.progress.in_episode = True
+        envs = self.envs = env_rows([s.env for s in self.active])
+        envs.mu = mu = mu_at(self.learner.learn_steps, cfg.mu, cfg.variant.mu_switch_step)
+        obs = envs.observe()
+        returns = np.array([s.progress.episode_return for s in self.active])  # each seed's episode so far
+        lengths = np.array([s.progress.episode_length for s in self.active], dtype=np.int64)
+        self.phase_start = time.perf_counter()
+        if t.checkpoint_every and fresh:
+            self.save()  # a run killed before its first checkpoint can then resume too
+        while self.active:
+            seeds = self.active
+            cols = np.array([s.column for s in seeds])
+            rngs = [s.explore_rng for s in seeds]
+            stops: dict[int, str] = {}  # batch row -> stop reason
+            while not stops:
+                if t.max_env_steps is not None and self.env_steps >= t.max_env_steps:
+                    stops = dict.fromkeys(range(len(seeds)), "max_env_steps")
+                    break
+                # ---- Algorithm 1, one step t, for every seed ---------------------------------------------
+                greedy = self.learner.greedy(obs).tolist()  # argmax_a Q(s_t, a; theta_k)
+                actions = np.array(  # epsilon-greedy a_t, each seed with its own generator (Table 1: 0.9)
+                    [
+                        g if rng.random() < eps else int(rng.integers(self.n_actions))
+                        for g, rng in zip(greedy, rngs, strict=True)
+                    ]
+                )
+                next_obs, rewards, terminated, truncated, loop_done = envs.step(actions)  # r_t, s_{t+1}
+                self.replay.add(cols, obs, actions, rewards, next_obs, terminated, truncated)  # into D
+                self.env_steps += 1
+                returns += rewards
+                lengths += 1
+                if self.env_steps > a.learn_start and self.env_steps % a.learn_every == 0:
+                    beta = per_beta(self.learner.learn_steps, a.per_beta0, a.per_beta_steps)
+                    sample = self.replay.sample(cols, a.batch_size, beta)  # a minibatch for each seed
+                    result = self.learner.learn(sample.batch, sample.weights)  # y_j, L, a gradient step
+                    if a.prioritized:
+                        self.replay.update_priorities(cols, sample.slots, result.td_errors)
+                    losses = result.losses
+                    if not np.isfinite(losses).all():
+                        stops.update(dict.fromkeys(np.flatnonzero(~np.isfinite(losses)).tolist(), DIVERGED))
+                    steps = self.learner.learn_steps
+                    new_mu = mu_at(steps, cfg.mu, cfg.variant.mu_switch_step)
+                    if new_mu != mu:
+                        mu = envs.mu = new_mu
+                    segments = envs.segment.tolist()
+                    for seed, loss, segment in zip(seeds, losses.tolist(), segments, strict=True):
+                        seed.progress.losses.append(loss)
+                        log_learn(seed.writer, seed.progress, loss, steps, cfg, mu, segment)
+                obs = next_obs
+                # -------------------------------------------------------------------------------------------
+                resets = []
+                for j in np.flatnonzero(terminated | truncated).tolist():
+                    if j in stops:
+                        continue
+                    p = seeds[j].progress
+                    p.env_steps, p.episode_return, p.episode_length = self.env_steps, float(returns[j]), int(lengths[j])
+                    p.end_episode(bool(loop_done[j]), self.learner.learn_steps)
+                    check = loop_done[j] or p.episode % t.eval_every == 0
+                    if check and self.learner.learn_steps > 0 and self._greedy_check(j) and t.stop_on_loop:
+                        stops[j] = "greedy_loop_completed"
+                    elif p.episode >= t.max_episodes:
+                        stops[j] = "max_episodes"
+                    else:
+                        resets.append(j)
+                        p.in_episode = True
+                if resets:
+                    obs[resets] = envs.reset(np.asarray(resets))  # s_1 of those seeds' next episodes
+                    returns[resets], lengths[resets] = 0.0, 0
+                if bar is not None and self.env_steps % 100 == 0:
+                    bar.update(100)
+                if t.checkpoint_every and self.env_steps % t.checkpoint_every == 0:
+                    break
+            for j, seed in enumerate(seeds):  # the counters kept in arrays, for a stop or a checkpoint
+                p = seed.progress
+                p.env_steps, p.episode_return, p.episode_length = self.env_steps, float(returns[j]), int(lengths[j])
+            keep = [j for j in range(len(seeds)) if j not in stops]
+            obs, returns, lengths = obs[keep], returns[keep], lengths[keep]
+            if stops:
+                self._stop(stops)
+            if self.active and t.checkpoint_every and self.env_steps % t.checkpoint_every == 0:
+                self.save()
+
+    def _charge(self, seed: Seed, now: float) -> float:
+        return seed.charged + (now - self.phase_start) / len(self.active)
+
+    def _greedy_check(self, row: int) -> bool:
+        seed = self.active[row]
+        p = seed.progress
+        if p.first_greedy_loop_learn_step is not None:
+            return True
+        result = greedy_patrol(seed.eval_env, self.learner.policy(row))
+        if result.completed:
+            p.first_greedy_loop_learn_step = self.learner.learn_steps
+            p.first_greedy_loop_env_step = p.env_steps
+            p.first_greedy_loop_time_s = self._charge(seed, time.perf_counter())
+        return result.completed
+
+    def _stop(self, stops: dict[int, str]) -> None:
+        """Write the seeds at batch rows ``stops`` as they are now, then drop them from the batch."""
+        now = time.perf_counter()
+        for seed in self.active:
+            seed.charged = self._charge(seed, now)
+        self.phase_start = now
+        for j, reason in stops.items():
+            seed = self.active[j]
+            p = seed.progress
+            if reason == DIVERGED:
+                who = "" if len(self.seeds) == 1 else f"seed {seed.cfg.seed}: "
+                self.failures.append(f"{who}loss became {p.losses[-1]} at learning step {self.learner.learn_steps}")
+                seed.writer.close()
+                continue
+            p.stop_reason, p.elapsed_s = reason, seed.charged
+            self.envs.write_state(j, seed.env)  # the env as the single run leaves it
+            final = greedy_patrol(seed.eval_env, self.learner.policy(j))
+            result = metrics(seed.cfg, p, self.learner.learn_steps, final, self.obs_dim)
+            # Order matters for a kill at any moment: the checkpoint marked finished (holding the metrics) first,
+            # then the loss curve and metrics.json, each atomic; a rerun rewrites whichever is missing.
+            state = {
+                "format": CHECKPOINT_FORMAT,
+                "config": config_dict(seed.cfg),
+                "finished": True,
+                "metrics": result,
+                "seeds": {str(seed.cfg.seed): self.seed_state(j, seed, finished=True)},
+            }
+            save_checkpoint(seed.run_dir / CHECKPOINT, state)
+            write_results(seed.run_dir, p.losses, result)
+            seed.writer.close()
+            self.results[seed.cfg.seed] = result
+        keep = [j for j in range(len(self.active)) if j not in stops]
+        if keep:
+            self.learner.keep(keep)
+            self.envs.keep(keep)
+        self.active = [self.active[j] for j in keep]
+
+    def _progress_bar(self) -> Any:
+        if not self.cfg.train.progress:
+            return None
+        from tqdm import tqdm
+
+        k = len(self.active)
+        desc = "train" if k == 1 else f"train x{k}"
+        return tqdm(total=self.cfg.train.max_env_steps, initial=self.env_steps, unit="step", desc=desc)
+
+
+def train(cfg: Config, run_dir: Path) -> list[dict[str, Any]]:
+    """Train (or resume) the ``train.num_seeds`` seeds of ``cfg`` in ``run_dir``; each seed's metrics, in order."""
+    run_dir.mkdir(parents=True, exist_ok=True)
+    return Training(cfg, run_dir).run()

@@ -1,0 +1,116 @@
+"""What a run records: its counters (``Progress``), TensorBoard curves, and ``metrics.json`` / ``losses.npy``."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from dqn_patrol.config import Config
+from dqn_patrol.convergence import convergence_step, loss_at_convergence
+from dqn_patrol.dqn.replay import ReplayMemory
+from dqn_patrol.patrol import PatrolResult
+from dqn_patrol.run.checkpoint import write_json, write_npy
+
+METRICS = "metrics.json"
+LOSSES = "losses.npy"
+FINAL_LOSS_WINDOW = 100  # learning steps averaged for final_loss (Table 2's "loss function")
+
+
+def empty_window() -> dict[str, float]:
+    """Sums over one TensorBoard logging window: loss and its count, episode returns, lengths and count."""
+    return {"loss": 0.0, "n": 0, "ret": 0.0, "len": 0, "eps": 0}
+
+
+@dataclass
+class Progress:
+    """One seed's counters and records: all of it goes into the checkpoint."""
+
+    episode: int = 0
+    env_steps: int = 0
+    in_episode: bool = False
+    episode_return: float = 0.0
+    episode_length: int = 0
+    train_loops: int = 0  # times the training run got round the loop
+    first_train_loop_learn_step: int | None = None
+    first_greedy_loop_learn_step: int | None = None
+    first_greedy_loop_env_step: int | None = None
+    first_greedy_loop_time_s: float | None = None
+    elapsed_s: float = 0.0  # wall seconds charged to this seed over every resumption
+    stop_reason: str = ""
+    losses: list[float] = field(default_factory=list)
+    window: dict[str, float] = field(default_factory=empty_window)
+
+    def end_episode(self, loop_completed: bool, learn_steps: int) -> None:
+        p, w = self, self.window
+        p.in_episode = False
+        p.episode += 1
+        w["ret"] += p.episode_return
+        w["len"] += p.episode_length
+        w["eps"] += 1
+        if loop_completed:
+            p.train_loops += 1
+            if p.first_train_loop_learn_step is None:
+                p.first_train_loop_learn_step = learn_steps
+
+
+def log_learn(writer: Any, p: Progress, loss: float, step: int, cfg: Config, mu: float, segment: int) -> None:
+    """TensorBoard, every ``train.log_every`` learning steps: means over the window, x = learning step."""
+    w = p.window
+    w["loss"] += loss
+    w["n"] += 1
+    if step % cfg.train.log_every:
+        return
+    writer.add_scalar("train/loss", w["loss"] / w["n"], step)
+    if w["eps"]:
+        writer.add_scalar("train/episode_reward", w["ret"] / w["eps"], step)
+        writer.add_scalar("train/episode_length", w["len"] / w["eps"], step)
+    writer.add_scalar("train/epsilon_random", 1.0 - cfg.agent.epsilon_greedy, step)
+    writer.add_scalar("train/mu", mu, step)
+    writer.add_scalar("train/segment", segment, step)
+    writer.add_scalar("train/episode", p.episode, step)
+    p.window = empty_window()
+
+
+def metrics(cfg: Config, p: Progress, learn_steps: int, final: PatrolResult, obs_dim: int) -> dict[str, Any]:
+    """``metrics.json`` of a seed (``cfg.seed``) whose final greedy patrol is ``final``."""
+    window = p.losses[-FINAL_LOSS_WINDOW:]
+    losses = np.asarray(p.losses)
+    converged = convergence_step(losses)  # Table 2's "convergence steps", read off the loss curve
+    return {
+        "seed": cfg.seed,
+        "variant": cfg.variant.name,
+        "mu": cfg.mu,
+        "mu_switch_step": cfg.variant.mu_switch_step,
+        "map": cfg.env.map,
+        "segments": cfg.env.segments,
+        "observation": cfg.env.observation,
+        "operation_time_s": round(p.elapsed_s, 3),
+        "total_training_steps": learn_steps,
+        "final_loss": float(np.mean(window)) if window else None,
+        "convergence_step": converged,
+        "loss_at_convergence": loss_at_convergence(losses, converged),
+        "loop_completed": p.train_loops > 0,
+        "train_loops": p.train_loops,
+        "eval_loop_completed": final.completed,
+        "eval_path_length": final.steps,
+        "eval_collisions": final.collisions,
+        "eval_segments_reached": final.segments_reached,
+        "eval_end": final.reason,
+        "env_steps": p.env_steps,
+        "episodes": p.episode,
+        "first_train_loop_learn_step": p.first_train_loop_learn_step,
+        "first_greedy_loop_learn_step": p.first_greedy_loop_learn_step,
+        "first_greedy_loop_env_step": p.first_greedy_loop_env_step,
+        "first_greedy_loop_time_s": p.first_greedy_loop_time_s,
+        "stop_reason": p.stop_reason,
+        "replay_bytes_per_transition": ReplayMemory.bytes_per_transition(obs_dim),
+    }
+
+
+def write_results(run_dir: Path, losses: list[float], result: dict[str, Any]) -> None:
+    """``losses.npy`` then ``metrics.json``, each atomic."""
+    write_npy(run_dir / LOSSES, np.asarray(losses, dtype=np.float32))
+    write_json(run_dir / METRICS, result)
