@@ -7,7 +7,7 @@ SEEDS    ?= 10
 LAUNCHER ?= joblib
 BATCHED  ?= 1
 
-.PHONY: install train test lint tensorboard table2 bench clean
+.PHONY: install train test lint tensorboard table2 extensions bench clean
 
 install: $(STAMP)
 
@@ -34,6 +34,16 @@ lint: install
 # Table 2 of the paper: 4 variants x SEEDS seeds + the env.segments=1 ablation, aggregated into experiments/table2/.
 table2: install
 	SEEDS=$(SEEDS) LAUNCHER=$(LAUNCHER) BATCHED=$(BATCHED) PYTHON=$(PY) bash experiments/table2.sh
+
+# The DQN extensions (conf/algo/ presets) on ring30 with mu = 0, EXT_SEEDS seeds each in one batched job, then
+# the table: experiments/extensions/ (extensions.md, extensions.csv, completion.png).
+EXT_SEEDS ?= 20
+EXT_SWEEP ?= multirun/extensions
+extensions: install
+	$(PY) -m dqn_patrol.train -m algo=dqn,double,dueling,nstep,per,rainbow_lite variant=dqn seed=0 \
+		train.num_seeds=$(EXT_SEEDS) train.max_env_steps=60000 train.progress=false hydra/launcher=joblib \
+		'hydra.sweep.dir=$(EXT_SWEEP)' 'hydra.sweep.subdir=$${algo}'; \
+	status=$$?; $(PY) -m dqn_patrol.analysis.extensions $(EXT_SWEEP) --out experiments/extensions && exit $$status
 
 # Speed against Stable-Baselines3 (a bench-only dependency), env ceiling, profile: experiments/bench/results.md.
 bench: install

@@ -106,7 +106,7 @@ class PatrolRingEnv(gym.Env[np.ndarray, np.int64]):
     @mu.setter
     def mu(self, value: float) -> None:
         self._mu = float(value)
-        self._rewards = reward_table(self._mu)
+        self._rewards = tuple(reward_table(self._mu).tolist())  # Python floats: the step returns one
 
     @property
     def grid(self) -> np.ndarray:
@@ -215,7 +215,7 @@ class PatrolRingEnv(gym.Env[np.ndarray, np.int64]):
             self._pos = nxt
             last = self.segment == len(self.route.targets) - 1
             reached = nxt == self.target and (not last or self._winding != 0)
-        reward = float(self._rewards[case(collision, reached, nxt is not None and bool(self._bonus[nxt]))])  # eq. (7)
+        reward = self._rewards[case(collision, reached, nxt is not None and bool(self._bonus[nxt]))]  # eq. (7)
         terminated = collision or reached
         truncated = not terminated and self._steps >= self.max_episode_steps
         loop_done = reached and self.segment == len(self.route.targets) - 1

@@ -246,7 +246,7 @@ class PatrolRingVectorEnv:
         obs = self._obs[seg * self._hw + self._pos]
         return obs, rewards, terminated.copy(), truncated, loop_done.copy()
 
-    def reset(self, rows: np.ndarray) -> np.ndarray:
+    def reset(self, rows: Sequence[int] | np.ndarray) -> np.ndarray:
         """``PatrolRingEnv.reset()`` (no seed, no options) for the given rows.
 
         After a completed loop the patrol restarts; after a reached target the next segment starts there (its
@@ -341,7 +341,7 @@ class SingleEnvRows:
             np.array([info["loop_completed"]]),
         )
 
-    def reset(self, rows: np.ndarray) -> np.ndarray:
+    def reset(self, rows: Sequence[int] | np.ndarray) -> np.ndarray:
         return self.env.reset()[0][None]
 
     def state(self, row: int) -> dict[str, Any]:

@@ -1,4 +1,4 @@
-"""Issue 5: ``make bench`` (experiments/bench/run.py) in its quick smoke mode writes every section."""
+"""Issue 5: ``make bench`` (experiments/bench/) in its quick smoke mode writes every section."""
 
 from __future__ import annotations
 
@@ -6,6 +6,7 @@ import json
 import subprocess
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from tests.conftest import PYTHON, ROOT
@@ -27,35 +28,97 @@ def test_quick_bench_writes_every_section(quick_report: tuple[str, dict]) -> Non
     from experiments.bench.run import SECTIONS
 
     text, raw = quick_report
-    for title in SECTIONS:
-        assert title in text, title
+    positions = [text.index(title) for title in SECTIONS]  # every section, in order
+    assert positions == sorted(positions)
     assert "Quick smoke mode" in text
     assert "CPU:" in text and "torch " in text
     assert "steps/s" in text
+    assert "Speed goals: one agent at >= 10x" in text and "K = 32 agents at >= 25x" in text
     assert "Overhead of TensorBoard logging" in text
     assert len(raw["log_ab"]["diffs_pct"]) == len(raw["log_ab"]["on_s"]) == 2  # in-process pairs (quick)
     assert "644 bytes" in text  # 4 * (2 * 79 + 3) for the default ptz observation
+    replay = raw["replay"]
+    assert replay["allocated"] == 644 * 20000 and replay["allocated_k"] == 4 * 644 * 20000  # K = 4 (quick)
+    assert replay["allocated_per"] == replay["allocated"] + 8 * 20000  # a float64 priority per transition
     batched = raw["throughput"]["runs"]["batched"]
     assert len(batched) == 1 and batched[0]["agent_steps"] == 4 * 300  # K = 4 agents x 300 steps (quick)
-    assert raw["profile"]["parts"]["learning step"] > 0
-    from experiments.bench.run import GRADIENT, LEARN_PARTS, OPT_STEP, TARGET_FORWARD
+    env = raw["env"]
+    assert min(env["raw_sps"], env["rows_1_sps"], env["rows_k_sps"], env["gym_make_sps"]) > 0
 
-    parts = raw["profile"]["learn_parts"]
-    assert set(parts) == set(LEARN_PARTS) and min(parts[k] for k in (GRADIENT, OPT_STEP, TARGET_FORWARD)) > 0
-    assert abs(sum(parts.values()) - raw["profile"]["learn_s"]) < 1e-6 * raw["profile"]["learn_s"] + 1e-9
-    assert raw["env"]["raw_sps"] > 0
+
+@pytest.mark.slow
+def test_quick_bench_splits_the_loop_and_the_learning_step(quick_report: tuple[str, dict]) -> None:
+    from experiments.bench.breakdown import ACT, ENV, LEARN, OTHER, REPLAY_ADD, REPLAY_SAMPLE
+    from experiments.bench.profiling import BACKWARD, EVAL_FORWARD, GLUE, LEARN_PARTS, LOSS, OPT_STEP, TARGET_FORWARD
+
+    text, raw = quick_report
+    pr = raw["profile"]
+    for parts in (pr["parts"], pr["direct"]["parts"]):  # cProfile and the perf_counter wrappers
+        assert min(parts[k] for k in (LEARN, ENV, ACT, REPLAY_ADD, REPLAY_SAMPLE)) > 0
+    assert 0 < pr["parts"][OTHER] < pr["loop_s"]  # the rest of the loop: no callee counted twice
+    assert pr["direct"]["k"] == 1 and pr["direct"]["steps"] == pr["steps"] == 600
+    parts = pr["learn_parts"]  # inside HandLearner.learn
+    assert set(parts) == set(LEARN_PARTS)
+    assert min(parts[k] for k in (TARGET_FORWARD, EVAL_FORWARD, LOSS, BACKWARD, OPT_STEP)) > 0
+    assert 0 < parts[GLUE] < pr["learn_s"]  # learn()'s own lines, the rest of it
+    assert pr["explore_s"] is None or 0 < pr["explore_s"] < pr["loop_s"]  # None where comprehensions are inlined
     ceiling = raw["ceiling"]  # the batch's arithmetic alone (its figures are the bench's, not a test's)
     assert "Ceiling of the arithmetic" in text and ceiling["k"] == raw["budget"]["batched_k"]
     assert 0 < ceiling["sps"] < ceiling["learn_only_sps"]  # acting only adds time
     breakdown = raw["batched_breakdown"]  # the batched loop split by component
-    assert "Where a batched run's time goes" in text and breakdown["parts"]["learning step"] > 0
-    other = breakdown["parts"]["other (loop body, episode bookkeeping, mu schedule)"]
-    assert 0 <= other < breakdown["loop_s"]  # no call timed twice (nested wrappers would make it negative)
+    assert "Where a batched run's time goes" in text and breakdown["parts"][LEARN] > 0
+    assert breakdown["k"] == 4 and breakdown["steps"] == 300
+    for bd in (breakdown, pr["direct"]):
+        assert 0 <= bd["parts"][OTHER] < bd["loop_s"]  # no call timed twice (nested wrappers would make it negative)
     runs = raw["throughput"]["runs"]  # the batched bound: the same run with learning moved past the budget
     assert runs["batched"][0]["learn_steps"] == 4 * (300 - 200) // 5  # K = 4, a learning step every 5 after 200
     assert runs["batched_no_learning"][0]["learn_steps"] == 0
     assert runs["batched_no_learning"][0]["agent_steps"] == 4 * 300
-    assert "What 50x at K = 4 would take" in text and ceiling["matmul_peak"] > 0
+    assert "What 25x at K = 4 would take" in text and ceiling["matmul_peak"] > 0
+
+
+@pytest.mark.slow
+def test_quick_bench_times_every_extension(quick_report: tuple[str, dict]) -> None:
+    from dqn_patrol.config import ALGOS
+    from experiments.bench.extensions import BASE, EXTRA
+
+    text, raw = quick_report
+    ex = raw["extensions"]
+    assert ex["presets"] == [*(f"algo={a}" for a in ALGOS), *EXTRA]
+    assert {"algo=dqn", "algo=rainbow_lite", "agent.tau=0.005", "agent.max_grad_norm=10", "agent.loss=huber"} <= set(
+        ex["presets"]
+    )
+    section = text[text.index("## 7. Cost of each DQN extension") :]
+    rounds = raw["budget"]["ext_rounds"]
+    for label in ex["presets"]:
+        assert section.count(f"| `{label}` |") == 2, label  # the cost table and the hand vs autograd table
+        for entry, arms in ((ex["single"], ("hand", "autograd")), (ex["batched"], ("hand",))):
+            cost = entry["by_preset"][label]
+            assert set(arms) <= set(cost)
+            for arm in arms:
+                assert len(cost[arm]["rounds_us"]) == rounds
+                assert 0 < cost[arm]["replay_us"] < cost[arm]["us"] and cost[arm]["best_us"] <= cost[arm]["us"]
+    assert ex["single"]["k"] == 1 and ex["batched"]["k"] == raw["budget"]["batched_k"]
+    for entry in (ex["single"], ex["batched"]):
+        assert entry["by_preset"][BASE]["hand"]["vs_base"] == 1.0
+    assert ex["single"]["by_preset"][BASE]["autograd_vs_hand"] > 0
+
+
+def test_learning_step_matches_the_loop_under_prioritized_replay() -> None:
+    from dqn_patrol.config import compose_config
+    from experiments.bench.learnstep import LearningStep, build_learner, fill, new_memory, replay_key
+
+    cfg = compose_config(["algo=rainbow_lite", "agent.memory_size=64", "agent.batch_size=8"])
+    assert replay_key(cfg.agent) != replay_key(compose_config(["agent.memory_size=64"]).agent)
+    memory = new_memory(cfg, 2)
+    obs = fill([memory], cfg, 2, 40)
+    assert obs.shape == (2, memory.obs_dim) and len(memory) == 40
+    step = LearningStep(cfg, memory, build_learner(cfg, 2))
+    assert np.all(memory.priorities[:, :40] == 1.0)  # new transitions: the largest priority so far
+    times = step()
+    assert len(times) == 3 and min(times) >= 0
+    assert step.learner.learn_steps == 1 and np.isfinite(step.last_loss)
+    assert not np.all(memory.priorities[:, :40] == 1.0)  # the priorities of the slots learned from were updated
 
 
 @pytest.mark.slow
@@ -64,6 +127,8 @@ def test_quick_bench_compares_with_sb3(quick_report: tuple[str, dict]) -> None:
     text, raw = quick_report
     assert "Stable-Baselines3 DQN |" in text
     assert "ratio ours / SB3" in text
+    assert "Goal: one agent at >= 10x SB3's env steps/s" in text
+    assert "met** (" in text  # a verdict, met or not
     sb3 = raw["throughput"]["runs"]["sb3"][0]
     assert sb3["env_steps"] == 600
     assert sb3["n_updates"] == (600 - 200) // 5  # the same learning steps as ours
@@ -81,19 +146,19 @@ def test_sb3_kwargs_match_table1() -> None:
 
 
 def test_learning_step_flops_counts_the_products_by_hand() -> None:
-    from experiments.bench.run import learning_step_flops
+    from experiments.bench.ceiling import learning_step_flops
 
     # Widths 3 -> 2 -> 1, one transition: each forward pass is 3*2 + 2*1 = 8 multiply-adds (Target_net on s',
     # Eval_net on s), dL/dW another 8, dL/dh of the hidden layer 2 (none for the input): 26, or 52 FLOP.
-    assert learning_step_flops((3, 2, 1), 1) == 52
-    assert learning_step_flops((3, 2, 1), 4) == 4 * 52  # every product is linear in the minibatch
+    assert learning_step_flops([(3, 2), (2, 1)], 1) == 52
+    assert learning_step_flops([(3, 2), (2, 1)], 4) == 4 * 52  # every product is linear in the minibatch
     # The default net on ring30's observation, 79 -> 64 -> 64 -> 4, minibatch 32: a forward pass is
     # 5,056 + 4,096 + 256 = 9,408 multiply-adds a transition (x 3 products, x 32), dL/dh 4,096 + 256 (x 32).
-    assert learning_step_flops((79, 64, 64, 4), 32) == 2_084_864
+    assert learning_step_flops([(79, 64), (64, 64), (64, 4)], 32) == 2_084_864
 
 
 def test_goal_budget_splits_a_lockstep() -> None:
-    from experiments.bench.run import goal_budget
+    from experiments.bench.ceiling import goal_budget
 
     g = goal_budget(k=32, goal_sps=320_000, rest_sps=640_000, greedy_s=10e-6, learn_every=5, learn_s=1e-3)
     assert g["lockstep_s"] == pytest.approx(100e-6)  # 32 agent steps at 320k/s
@@ -103,3 +168,10 @@ def test_goal_budget_splits_a_lockstep() -> None:
     assert g["speedup_needed"] == pytest.approx(5.0)
     tight = goal_budget(k=32, goal_sps=320_000, rest_sps=320_000, greedy_s=0, learn_every=5, learn_s=1)
     assert tight["learn_allowed_s"] == pytest.approx(0) and tight["speedup_needed"] == float("inf")
+
+
+def test_goal_verdict() -> None:
+    from experiments.bench.common import goal_verdict
+
+    assert goal_verdict(10.0, 10.0).startswith("**met**") and goal_verdict(9.99, 10.0).startswith("**not met**")
+    assert "no SB3" in goal_verdict(None, 10.0)

@@ -68,8 +68,7 @@ def q_values(layers: Sequence[Layer], x: np.ndarray, dueling: bool = False) -> n
 
 def greedy_actions(layers: Sequence[Layer], obs: np.ndarray, dueling: bool = False) -> np.ndarray:
     """argmax_a Q(s, a) of K stacked networks, each on its own observation: ``obs`` (K, obs_dim) -> (K,)."""
-    with np.errstate(over="ignore", invalid="ignore"):  # a diverging net; training reports it with the step
-        return q_values(layers, obs[:, None, :], dueling)[:, 0].argmax(axis=1)
+    return q_values(layers, obs[:, None, :], dueling)[:, 0].argmax(axis=1)
 
 
 def _param_grads(h: np.ndarray, dz: np.ndarray, grad: Layer, ones: np.ndarray) -> None:

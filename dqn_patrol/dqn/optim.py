@@ -44,6 +44,14 @@ class Optimizer:
         self.lr = lr
         self.steps = 0
         self.state = {key: np.zeros(size, dtype=np.float32) for key in self.buffers}
+        self._views: dict[int, tuple[np.ndarray, torch.Tensor]] = {}
+
+    def _torch(self, a: np.ndarray) -> torch.Tensor:
+        """A zero-copy torch view of a flat buffer, made once per buffer (``torch.from_numpy`` is µs per call)."""
+        cached = self._views.get(id(a))
+        if cached is None or cached[0] is not a:
+            cached = self._views[id(a)] = (a, torch.from_numpy(a))
+        return cached[1]
 
     def step(self, params: np.ndarray, grads: np.ndarray) -> None:
         """One update of ``params`` in place from ``grads`` (both flat float32)."""
@@ -56,12 +64,13 @@ class Optimizer:
     def keep(self, index: np.ndarray) -> None:
         """Keep only the entries at flat ``index`` (the parameters of the agents that go on training)."""
         self.state = {key: buf[index] for key, buf in self.state.items()}
+        self._views = {}
 
 
 class SGD(Optimizer):
     def step(self, params: np.ndarray, grads: np.ndarray) -> None:
         self.steps += 1
-        torch.from_numpy(params).add_(torch.from_numpy(grads), alpha=-self.lr)  # eq. (6)
+        self._torch(params).add_(self._torch(grads), alpha=-self.lr)  # eq. (6)
 
     def torch_optimizer(self, params: Sequence[torch.Tensor]) -> torch.optim.Optimizer:
         return torch.optim.SGD(params, lr=self.lr)
@@ -73,7 +82,7 @@ class RMSprop(Optimizer):
 
     def step(self, params: np.ndarray, grads: np.ndarray) -> None:
         self.steps += 1
-        p, g, v = (torch.from_numpy(a) for a in (params, grads, self.state["square_avg"]))
+        p, g, v = (self._torch(a) for a in (params, grads, self.state["square_avg"]))
         v.mul_(self.alpha).addcmul_(g, g, value=1 - self.alpha)  # v <- alpha v + (1 - alpha) g^2
         denom = v.clamp_min(FLOAT32_TINY).sqrt_().add_(self.eps)
         p.addcdiv_(g, denom, value=-self.lr)  # eq. (6), RMSProp-scaled
@@ -88,8 +97,8 @@ class Adam(Optimizer):
 
     def step(self, params: np.ndarray, grads: np.ndarray) -> None:
         self.steps += 1
-        p, g = torch.from_numpy(params), torch.from_numpy(grads)
-        m, v = torch.from_numpy(self.state["exp_avg"]), torch.from_numpy(self.state["exp_avg_sq"])
+        p, g = self._torch(params), self._torch(grads)
+        m, v = self._torch(self.state["exp_avg"]), self._torch(self.state["exp_avg_sq"])
         m.lerp_(g, 1 - self.beta1)  # m <- b1 m + (1 - b1) g
         v.mul_(self.beta2).addcmul_(g, g, value=1 - self.beta2)
         step_size = self.lr / (1 - self.beta1**self.steps)  # bias corrections, as torch.optim.Adam

@@ -97,6 +97,7 @@ class ReplayMemory:
         self.flat = self.rows.reshape(self.capacity * num_agents, -1)  # (slot, agent) at slot * K + agent
         self.pos = 0  # next slot to write
         self.size = 0
+        self._gamma_block = np.empty(0, dtype=np.float32)
         self.prioritized = cfg.prioritized
         self.alpha, self.eps = cfg.per_alpha, cfg.per_eps
         if self.prioritized:
@@ -122,11 +123,13 @@ class ReplayMemory:
     ) -> None:
         """Store one transition (s_t, a_t, r_t, s_{t+1}) for each of ``agents``."""
         i, f = self.pos, self.fields
-        f["obs"][i, agents] = obs
-        f["next_obs"][i, agents] = next_obs
-        f["actions"][i, agents] = actions
-        f["rewards"][i, agents] = rewards
-        f["flag"][i, agents] = np.where(terminated, TERMINATED, np.where(truncated, TRUNCATED, 0.0))
+        # Every column at once is a plain slice (no gather): the common case, and always so for one seed.
+        at: Any = i if len(agents) == self.num_agents else (i, agents)
+        f["obs"][at] = obs
+        f["next_obs"][at] = next_obs
+        f["actions"][at] = actions
+        f["rewards"][at] = rewards
+        f["flag"][at] = np.where(truncated, TRUNCATED, terminated)  # terminated (1.0) and truncated never both
         if self.prioritized:
             self.priorities[agents, i] = self.max_priority[agents]
         self.pos = (i + 1) % self.capacity
@@ -142,7 +145,9 @@ class ReplayMemory:
         if self.prioritized:
             slots, weights = self._prioritized_slots(agents, batch_size, beta)
         else:
-            uniform = np.stack([self.rngs[k].random(batch_size) for k in agents])  # each agent's own draw
+            uniform = np.empty((len(agents), batch_size))
+            for r, k in enumerate(agents):
+                self.rngs[k].random(out=uniform[r])  # each agent's own draw, as its single run draws it
             slots = sample_indices(uniform, self.size)
         rows = np.take(self.flat, slots * self.num_agents + agents[:, None], axis=0)
         f = field_views(rows, self.obs_dim)
@@ -154,11 +159,18 @@ class ReplayMemory:
                 f["rewards"],
                 f["next_obs"],
                 flag == TERMINATED,
-                np.full(flag.shape, self.gamma, dtype=np.float32),
+                self._gammas(flag.shape),
             )
         else:
             batch = self._n_step(agents, slots, f)
         return Sample(batch, slots, weights)
+
+    def _gammas(self, shape: tuple[int, ...]) -> np.ndarray:
+        """gamma for every one-step transition of a minibatch (one read-only array per shape)."""
+        if self._gamma_block.shape != shape:
+            self._gamma_block = np.full(shape, self.gamma, dtype=np.float32)
+            self._gamma_block.flags.writeable = False
+        return self._gamma_block
 
     def _n_step(self, agents: np.ndarray, slots: np.ndarray, first: dict[str, np.ndarray]) -> Batch:
         """The m-step return from each slot: m <= n, up to the episode's end or the newest transition."""

@@ -263,8 +263,8 @@ class Training:
         if restored:
             print(f"resuming {self.run_dir} at env step {self.env_steps}", file=sys.stderr)
         bar = self._progress_bar()
-        try:
-            with flush_denormals():
+        try:  # a diverging network overflows: its loss reports it with the learning step
+            with flush_denormals(), np.errstate(over="ignore", invalid="ignore"):
                 self._loop(bar, fresh=not restored)
         finally:
             for seed in self.active:
@@ -311,13 +311,13 @@ class Training:
                     stops = dict.fromkeys(range(len(seeds)), "max_env_steps")
                     break
                 # ---- Algorithm 1, one step t, for every seed ---------------------------------------------
-                greedy = self.learner.greedy(obs).tolist()  # argmax_a Q(s_t, a; theta_k)
-                actions = np.array(  # epsilon-greedy a_t, each seed with its own generator (Table 1: 0.9)
-                    [
-                        g if rng.random() < eps else int(rng.integers(self.n_actions))
-                        for g, rng in zip(greedy, rngs, strict=True)
-                    ]
-                )
+                # Epsilon-greedy a_t (Table 1: 0.9), each seed with its own generator: a random action, or -1 for
+                # argmax_a Q(s_t, a; theta_k), computed only when some seed acts greedily.
+                explore = [-1 if rng.random() < eps else int(rng.integers(self.n_actions)) for rng in rngs]
+                if -1 in explore:
+                    greedy = self.learner.greedy(obs).tolist()
+                    explore = [g if e < 0 else e for g, e in zip(greedy, explore, strict=True)]
+                actions = np.array(explore)
                 next_obs, rewards, terminated, truncated, loop_done = envs.step(actions)  # r_t, s_{t+1}
                 self.replay.add(cols, obs, actions, rewards, next_obs, terminated, truncated)  # into D
                 self.env_steps += 1
@@ -343,7 +343,8 @@ class Training:
                 obs = next_obs
                 # -------------------------------------------------------------------------------------------
                 resets = []
-                for j in np.flatnonzero(terminated | truncated).tolist():
+                ended = terminated | truncated
+                for j in np.flatnonzero(ended).tolist() if ended.any() else ():
                     if j in stops:
                         continue
                     p = seeds[j].progress
@@ -357,9 +358,9 @@ class Training:
                     else:
                         resets.append(j)
                         p.in_episode = True
+                        returns[j], lengths[j] = 0.0, 0
                 if resets:
-                    obs[resets] = envs.reset(np.asarray(resets))  # s_1 of those seeds' next episodes
-                    returns[resets], lengths[resets] = 0.0, 0
+                    obs[resets] = envs.reset(resets)  # s_1 of those seeds' next episodes
                 if bar is not None and self.env_steps % 100 == 0:
                     bar.update(100)
                 if t.checkpoint_every and self.env_steps % t.checkpoint_every == 0:

@@ -14,9 +14,9 @@ Matching dqn_patrol's defaults (dqn_patrol/config.py):
 * a [64, 64] ReLU MLP, RMSprop(lr, alpha=0.9) (SB3's default is Adam);
 * max_grad_norm 1e10, so SB3's gradient clipping (10 by default) never bites; clip_grad_norm_ still runs, so its
   cost is counted;
-* SB3's loss is smooth L1 (Huber), ours the MSE of eq. (5): the same cost per step, a different gradient.
+* SB3's loss is smooth L1 (Huber), ours by default the MSE of eq. (5) (``agent.loss=huber`` is SB3's).
 
-torch.set_num_threads(1) and device cpu, as dqn_patrol's Trainer; no logger output (an empty SB3 Logger).
+torch.set_num_threads(1) and device cpu, as dqn_patrol's training loop; no logger output (an empty SB3 Logger).
 """
 
 from __future__ import annotations

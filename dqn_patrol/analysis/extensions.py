@@ -1,0 +1,262 @@
+"""``python -m dqn_patrol.analysis.extensions SWEEP_DIR --out DIR``: the DQN extensions on the patrol task.
+
+Reads a sweep of ``algo=...`` batched jobs (``make extensions``) and writes, per preset: the greedy loop
+completion rate with an exact (Clopper-Pearson) 95% interval, learning steps to the first greedy loop (median
+and IQR; a run that never completes is right-censored at its budget, so these quantiles are the Kaplan-Meier
+ones, defined only while fewer than that share of runs is censored), the final loss and the seconds per
+learning step. Output: ``extensions.md``, ``extensions.csv`` (one row per preset with ``n_seeds``) and
+``completion.png`` (the fraction of seeds that completed the loop against learning steps).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import math
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+PRESETS = ("dqn", "double", "dueling", "nstep", "per", "rainbow_lite")
+
+
+@dataclass
+class Run:
+    algo: str
+    seed: int
+    completed: bool  # the greedy policy completed the loop during training
+    steps_to_loop: int | None  # learning steps to the first greedy loop (None: censored)
+    learn_steps: int  # learning steps trained (the censoring point when never completed)
+    final_loss: float | None
+    seconds_per_step: float | None
+
+
+def load_runs(sweep: Path) -> tuple[list[Run], list[str]]:
+    """Every seed of every job under ``sweep``, and the jobs (dirs with a .hydra config) that left no results."""
+    runs, failed = [], []
+    for cfg_file in sorted(sweep.glob("**/.hydra/config.yaml")):
+        job = cfg_file.parent.parent
+        cfg = yaml.safe_load(cfg_file.read_text())
+        k = int(cfg["train"]["num_seeds"])
+        dirs = [job] if k == 1 else [job / f"seed{cfg['seed'] + i}" for i in range(k)]
+        for d in dirs:
+            path = d / "metrics.json"
+            if not path.is_file():
+                failed.append(f"{cfg['algo']}: {d} (no metrics.json)")
+                continue
+            m = json.loads(path.read_text())
+            first = m["first_greedy_loop_learn_step"]
+            steps = m["total_training_steps"]
+            runs.append(
+                Run(
+                    algo=cfg["algo"],
+                    seed=m["seed"],
+                    completed=first is not None,
+                    steps_to_loop=first,
+                    learn_steps=steps,
+                    final_loss=m["final_loss"],
+                    seconds_per_step=m["operation_time_s"] / steps if steps else None,
+                )
+            )
+    return runs, failed
+
+
+def _binom_tail(k: int, n: int, p: float, upper: bool) -> float:
+    """P(X >= k) (upper) or P(X <= k) for X ~ Binomial(n, p)."""
+    ks = range(k, n + 1) if upper else range(k + 1)
+    return sum(math.comb(n, i) * p**i * (1 - p) ** (n - i) for i in ks)
+
+
+def clopper_pearson(k: int, n: int, level: float = 0.95) -> tuple[float, float]:
+    """The exact binomial interval for k successes in n trials (by bisection on the binomial tails)."""
+    alpha = 1 - level
+
+    def solve(f: object, lo: float = 0.0, hi: float = 1.0) -> float:
+        for _ in range(100):
+            mid = (lo + hi) / 2
+            if f(mid):  # type: ignore[operator]
+                hi = mid
+            else:
+                lo = mid
+        return (lo + hi) / 2
+
+    low = 0.0 if k == 0 else solve(lambda p: _binom_tail(k, n, p, upper=True) >= alpha / 2)
+    high = 1.0 if k == n else solve(lambda p: _binom_tail(k, n, p, upper=False) <= alpha / 2)
+    return low, high
+
+
+def censored_quantile(runs: list[Run], q: float) -> float | None:
+    """The q-quantile of learning steps to the first loop, censored runs counted as never (+inf).
+
+    All runs of a preset share one budget, so every censoring time is past every observed time and the
+    Kaplan-Meier estimate is the empirical distribution with the censored runs at +inf; the quantile is
+    undefined (None) when it falls among them.
+    """
+    values = sorted(r.steps_to_loop if r.steps_to_loop is not None else math.inf for r in runs)
+    x = float(np.quantile(np.array(values), q, method="inverted_cdf"))
+    return None if math.isinf(x) else x
+
+
+def _steps(runs: list[Run]) -> np.ndarray:
+    return np.array([r.steps_to_loop if r.steps_to_loop is not None else math.inf for r in runs], dtype=float)
+
+
+def median_ratio(
+    runs: list[Run], base: list[Run], resamples: int = 10_000, seed: int = 0
+) -> tuple[float, float, float]:
+    """Median steps to the first loop of ``runs`` over ``base``'s, with a 95% percentile-bootstrap interval.
+
+    Censored runs stay at +inf in every resample, so a resample whose median is censored gives a ratio of inf
+    (or 0, or nan for inf / inf, counted as no evidence either way: the interval is over the finite ones and inf).
+    """
+    a, b = _steps(runs), _steps(base)
+    rng = np.random.default_rng(seed)
+    ra = _median(rng.choice(a, size=(resamples, len(a))))
+    rb = _median(rng.choice(b, size=(resamples, len(b))))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        ratios = ra / rb
+        point = float(_median(a) / _median(b))
+    ratios = np.where(np.isnan(ratios), 1.0, ratios)
+    low, high = np.quantile(ratios, [0.025, 0.975], method="inverted_cdf")  # no interpolation across inf
+    return point, float(low), float(high)
+
+
+def _median(x: np.ndarray) -> np.ndarray:
+    """Row medians as :func:`censored_quantile` takes them (inverted CDF: never an average with an inf)."""
+    return np.quantile(x, 0.5, axis=-1, method="inverted_cdf")
+
+
+def summarise(runs: list[Run]) -> list[dict[str, object]]:
+    rows = []
+    base = [r for r in runs if r.algo == "dqn"]
+    for algo in [a for a in PRESETS if any(r.algo == a for r in runs)] + sorted({r.algo for r in runs} - set(PRESETS)):
+        group = [r for r in runs if r.algo == algo]
+        n, k = len(group), sum(r.completed for r in group)
+        low, high = clopper_pearson(k, n)
+        losses = [r.final_loss for r in group if r.final_loss is not None]
+        sps = [r.seconds_per_step for r in group if r.seconds_per_step is not None]
+        ratio, ratio_low, ratio_high = median_ratio(group, base) if base else (math.nan,) * 3
+        rows.append(
+            {
+                "algo": algo,
+                "n_seeds": n,
+                "completed": k,
+                "completion_rate": k / n,
+                "completion_ci_low": low,
+                "completion_ci_high": high,
+                "steps_to_loop_q25": censored_quantile(group, 0.25),
+                "steps_to_loop_median": censored_quantile(group, 0.5),
+                "steps_to_loop_q75": censored_quantile(group, 0.75),
+                "median_ratio_vs_dqn": ratio,
+                "median_ratio_ci_low": ratio_low,
+                "median_ratio_ci_high": ratio_high,
+                "censored": n - k,
+                "budget_learn_steps": max(r.learn_steps for r in group if not r.completed) if k < n else None,
+                "final_loss_mean": float(np.mean(losses)) if losses else None,
+                "ms_per_learning_step": 1000 * float(np.median(sps)) if sps else None,
+            }
+        )
+    return rows
+
+
+def _fmt(x: object, digits: int = 0) -> str:
+    if x is None:
+        return "—"
+    if isinstance(x, float):
+        return f"{x:,.{digits}f}"
+    return str(x)
+
+
+def _ratio(r: dict[str, object]) -> str:
+    point, low, high = (float(r[k]) for k in ("median_ratio_vs_dqn", "median_ratio_ci_low", "median_ratio_ci_high"))  # type: ignore[arg-type]
+    return "—" if math.isnan(point) else f"{point:.2f} [{low:.2f}, {high:.2f}]"
+
+
+def write_markdown(rows: list[dict[str, object]], failed: list[str], out: Path, command: str) -> None:
+    lines = [
+        "# DQN extensions on the patrol task (ring30, mu = 0)",
+        "",
+        f"Written by `{command}`. Each preset trains its seeds in one batched job (`train.num_seeds`); a run stops",
+        "when its greedy policy first completes the loop, or at the env-step budget (then it is censored: it",
+        "counts as never completing, it is not dropped). Interval: exact Clopper-Pearson 95%. Steps to the first",
+        "loop: learning steps, quantiles over all seeds with censored runs at infinity (— where a quantile falls",
+        "among them). ms per learning step: the seed's charged share of the batch's wall time per learning step",
+        "(the whole loop, not the learning step alone; `make bench` times the step itself). Ratio: the preset's",
+        "median steps to the first loop over dqn's, with a 95% percentile-bootstrap interval (10,000 resamples",
+        "of each preset's seeds, censored runs kept at infinity); below 1 = faster than dqn.",
+        "",
+        "| preset | seeds | greedy loop completed | 95% CI | steps to loop: median | IQR | ratio to dqn [95% CI] "
+        "| final loss | ms / learning step |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        iqr = f"{_fmt(r['steps_to_loop_q25'])}–{_fmt(r['steps_to_loop_q75'])}"
+        rate = f"{r['completed']}/{r['n_seeds']} ({100 * float(r['completion_rate']):.0f}%)"  # type: ignore[arg-type]
+        ci = f"[{100 * float(r['completion_ci_low']):.1f}%, {100 * float(r['completion_ci_high']):.1f}%]"  # type: ignore[arg-type]
+        lines.append(
+            f"| {r['algo']} | {r['n_seeds']} | {rate} | {ci} | {_fmt(r['steps_to_loop_median'])} | {iqr} "
+            f"| {_ratio(r)} | {_fmt(r['final_loss_mean'], 4)} | {_fmt(r['ms_per_learning_step'], 3)} |"
+        )
+    if failed:
+        lines += ["", "Runs without results (not in the table):", "", *[f"- {f}" for f in failed]]
+    out.write_text("\n".join(lines) + "\n")
+
+
+def write_csv(rows: list[dict[str, object]], out: Path) -> None:
+    with out.open("w", newline="") as fh:
+        writer = csv.DictWriter(fh, fieldnames=list(rows[0]))
+        writer.writeheader()
+        writer.writerows(rows)
+
+
+def plot(runs: list[Run], out: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7, 4))
+    for algo in dict.fromkeys(r.algo for r in runs):
+        group = [r for r in runs if r.algo == algo]
+        steps = sorted(r.steps_to_loop for r in group if r.steps_to_loop is not None)
+        xs = [0, *steps, max(r.learn_steps for r in group)]
+        ys = [0, *[(i + 1) / len(group) for i in range(len(steps))], len(steps) / len(group)]
+        ax.step(xs, ys, where="post", label=f"{algo} ({len(group)} seeds)")
+    ax.set_xlabel("learning steps")
+    ax.set_ylabel("fraction of seeds: greedy loop completed")
+    ax.set_ylim(0, 1.02)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(out, dpi=100)
+    plt.close(fig)
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(
+        prog="python -m dqn_patrol.analysis.extensions", description=__doc__.splitlines()[0]
+    )
+    parser.add_argument("sweep", type=Path)
+    parser.add_argument("--out", type=Path, default=Path("experiments/extensions"))
+    args = parser.parse_args(argv)
+    if not args.sweep.is_dir():
+        print(f"error: {args.sweep}: no such sweep directory", file=sys.stderr)
+        sys.exit(2)
+    runs, failed = load_runs(args.sweep)
+    if not runs:
+        print(f"error: {args.sweep}: no finished runs found", file=sys.stderr)
+        sys.exit(2)
+    args.out.mkdir(parents=True, exist_ok=True)
+    rows = summarise(runs)
+    write_markdown(rows, failed, args.out / "extensions.md", "make extensions")
+    write_csv(rows, args.out / "extensions.csv")
+    plot(runs, args.out / "completion.png")
+    print(f"wrote {args.out}/extensions.md, extensions.csv, completion.png ({len(runs)} runs)", file=sys.stderr)
+
+
+if __name__ == "__main__":
+    main()

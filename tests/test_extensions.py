@@ -1,0 +1,61 @@
+"""The extensions table (dqn_patrol/analysis/extensions.py): exact intervals, censoring, a sweep read back."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import pytest
+import yaml
+
+from dqn_patrol.analysis.extensions import Run, censored_quantile, clopper_pearson, main, median_ratio
+
+
+@pytest.mark.parametrize(
+    ("k", "n", "low", "high"),
+    [(9, 10, 0.5550, 0.9975), (0, 10, 0.0, 0.3085), (10, 10, 0.6915, 1.0), (19, 20, 0.7513, 0.9987)],
+)
+def test_clopper_pearson_matches_the_exact_binomial_interval(k, n, low, high):
+    lo, hi = clopper_pearson(k, n)
+    assert lo == pytest.approx(low, abs=1e-4) and hi == pytest.approx(high, abs=1e-4)
+
+
+def run(algo: str, steps: int | None, budget: int = 1000) -> Run:
+    return Run(algo, 0, steps is not None, steps, steps if steps is not None else budget, 0.01, 0.001)
+
+
+def test_censored_runs_count_as_never_not_as_dropped():
+    group = [run("a", 100), run("a", 200), run("a", None), run("a", None)]
+    assert censored_quantile(group, 0.25) == 100.0
+    assert censored_quantile(group, 0.5) == 200.0  # the inverted-CDF median: the 2nd of 4
+    assert censored_quantile(group, 0.75) is None  # falls among the censored runs: undefined, not 200
+    point, low, high = median_ratio([run("b", 50)] * 4, [run("a", 100)] * 4)
+    assert point == low == high == 0.5
+    point, _, high = median_ratio([run("b", None)] * 3, [run("a", 100)] * 3)
+    assert math.isinf(point) and math.isinf(high)
+
+
+def test_a_sweep_is_read_back_into_the_table(tmp_path):
+    sweep = tmp_path / "sweep"
+    for algo, firsts in (("dqn", [300, None]), ("double", [100, 150])):
+        job = sweep / algo
+        (job / ".hydra").mkdir(parents=True)
+        (job / ".hydra" / "config.yaml").write_text(
+            yaml.safe_dump({"algo": algo, "seed": 0, "train": {"num_seeds": 2}})
+        )
+        for s, first in enumerate(firsts):
+            (job / f"seed{s}").mkdir()
+            m = {"seed": s, "first_greedy_loop_learn_step": first, "total_training_steps": first or 500}
+            m |= {"final_loss": 0.02, "operation_time_s": 1.0}
+            (job / f"seed{s}" / "metrics.json").write_text(json.dumps(m))
+    (sweep / "per" / ".hydra").mkdir(parents=True)  # a job that left nothing
+    (sweep / "per" / ".hydra" / "config.yaml").write_text(
+        yaml.safe_dump({"algo": "per", "seed": 0, "train": {"num_seeds": 1}})
+    )
+    main([str(sweep), "--out", str(tmp_path / "out")])
+    text = (tmp_path / "out" / "extensions.md").read_text()
+    assert "| dqn | 2 | 1/2 (50%) |" in text and "| double | 2 | 2/2 (100%) |" in text
+    assert "per: " in text and "no metrics.json" in text  # listed, not dropped
+    rows = (tmp_path / "out" / "extensions.csv").read_text().splitlines()
+    assert rows[0].startswith("algo,n_seeds") and len(rows) == 3
+    assert (tmp_path / "out" / "completion.png").stat().st_size > 1000
