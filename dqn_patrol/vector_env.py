@@ -113,6 +113,7 @@ class PatrolRingVectorEnv:
         self._reached = np.zeros(n, dtype=bool)
         self._loop_done = np.zeros(n, dtype=bool)
         self._terminated = np.zeros(n, dtype=bool)
+        self.ended: list[int] = []  # the rows whose episode ended at the last step (terminated or truncated)
         for k, env in enumerate(envs):
             self._read_state(k, env.state_dict())
 
@@ -243,8 +244,14 @@ class PatrolRingVectorEnv:
         self._terminated = terminated
         self._steps += 1
         truncated = ~terminated & (self._steps >= self.max_episode_steps)
+        ended = terminated | truncated
+        self.ended = np.flatnonzero(ended).tolist() if ended.any() else []
         obs = self._obs[seg * self._hw + self._pos]
         return obs, rewards, terminated.copy(), truncated, loop_done.copy()
+
+    def episode_steps(self, row: int) -> int:
+        """Steps row ``row`` has taken in its episode (``PatrolRingEnv``'s own count)."""
+        return int(self._steps[row])
 
     def reset(self, rows: Sequence[int] | np.ndarray) -> np.ndarray:
         """``PatrolRingEnv.reset()`` (no seed, no options) for the given rows.
@@ -311,6 +318,10 @@ class SingleEnvRows:
     def __init__(self, env: PatrolRingEnv) -> None:
         self.env = env
         self.obs_dim, self.n_actions, self.num_segments = env.obs_dim, env.n_actions, env.num_segments
+        # step()'s outputs, refilled in place: valid until the next step, which is all the training loop needs.
+        self._reward = np.zeros(1)
+        self._flags = np.zeros((3, 1), dtype=bool)  # terminated, truncated, loop completed
+        self.ended: list[int] = []  # [0] when the episode ended at the last step
 
     @property
     def mu(self) -> float:
@@ -333,13 +344,14 @@ class SingleEnvRows:
 
     def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         obs, reward, terminated, truncated, info = self.env.step(int(actions[0]))
-        return (
-            obs[None],
-            np.array([reward]),
-            np.array([terminated]),
-            np.array([truncated]),
-            np.array([info["loop_completed"]]),
-        )
+        self._reward[0] = reward
+        flags = self._flags
+        flags[0, 0], flags[1, 0], flags[2, 0] = terminated, truncated, info["loop_completed"]
+        self.ended = [0] if terminated or truncated else []
+        return obs[None], self._reward, flags[0], flags[1], flags[2]
+
+    def episode_steps(self, row: int) -> int:
+        return self.env._steps
 
     def reset(self, rows: Sequence[int] | np.ndarray) -> np.ndarray:
         return self.env.reset()[0][None]

@@ -69,10 +69,13 @@ def test_samples_only_filled_slots_and_keeps_fields_aligned():
     np.testing.assert_array_equal(b.terminated[0], b.rewards[0] % 2 == 0)
 
 
-def test_truncation_is_not_a_terminal():
-    mem = memory(4)
+@pytest.mark.parametrize("n_step", [1, 3])
+def test_truncation_is_not_a_terminal(n_step):
+    mem = memory(4, n_step=n_step)
     add(mem, 0, truncated=True)
-    assert not mem.sample(ONE, 4).batch.terminated.any()
+    add(mem, 1, terminated=True)
+    b = mem.sample(ONE, 64).batch
+    np.testing.assert_array_equal(b.terminated[0], b.rewards[0] == 1)  # only the real terminal
 
 
 def test_agents_memories_are_kept_apart_and_each_samples_as_alone():

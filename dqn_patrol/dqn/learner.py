@@ -172,25 +172,25 @@ class HandLearner:
         a, d = self.cfg, self.dueling
         if a.tau is None and self.learn_steps % a.replace_target_iter == 0:
             self.sync_target()  # Target_net <- Eval_net every replace_target_iter learning steps (Figure 2)
-        with np.errstate(over="ignore", invalid="ignore"):  # a diverged loss is reported by the caller
-            next_q = q_values(self.target_layers, batch.next_obs, d)
-            online = q_values(self.eval_layers, batch.next_obs, d) if a.double else None
-            value = bootstrap_value(next_q, online)
-            y = td_target(batch.rewards, batch.discounts, batch.terminated, value, a.mask_terminal)  # eq. (4)
-            hs = forward(self.eval_layers, batch.obs, d)
-            q = hs[-1]
-            k, b = batch.actions.shape
-            agent, j = np.arange(k)[:, None], np.arange(b)[None, :]
-            error = q[agent, j, batch.actions] - y  # Q(s_j, a_j; theta) - y_j
-            losses, grad = td_loss(error, a.loss, a.huber_delta, weights)  # eq. (5)
-            dq = np.zeros_like(q)
-            dq[agent, j, batch.actions] = grad  # dL/dQ: only the action taken
-            backward(self.eval_layers, hs, dq, self.grad_layers, d)
-            if a.max_grad_norm is not None:
-                clip_grad_norm(self.grad_layers, a.max_grad_norm)
-            self.optimizer.step(self.params, self.grads)  # eq. (6)
-            if a.tau is not None:
-                polyak_update(self.target, self.params, a.tau)
+        # A diverging network overflows here: the training loop runs under np.errstate and reports the loss.
+        next_q = q_values(self.target_layers, batch.next_obs, d)
+        online = q_values(self.eval_layers, batch.next_obs, d) if a.double else None
+        value = bootstrap_value(next_q, online)
+        y = td_target(batch.rewards, batch.discounts, batch.terminated, value, a.mask_terminal)  # eq. (4)
+        hs = forward(self.eval_layers, batch.obs, d)
+        q = hs[-1]
+        k, b = batch.actions.shape
+        agent, j = np.arange(k)[:, None], np.arange(b)[None, :]
+        error = q[agent, j, batch.actions] - y  # Q(s_j, a_j; theta) - y_j
+        losses, grad = td_loss(error, a.loss, a.huber_delta, weights)  # eq. (5)
+        dq = np.zeros_like(q)
+        dq[agent, j, batch.actions] = grad  # dL/dQ: only the action taken
+        backward(self.eval_layers, hs, dq, self.grad_layers, d)
+        if a.max_grad_norm is not None:
+            clip_grad_norm(self.grad_layers, a.max_grad_norm)
+        self.optimizer.step(self.params, self.grads)  # eq. (6)
+        if a.tau is not None:
+            polyak_update(self.target, self.params, a.tau)
         self.learn_steps += 1
         return LearnResult(losses, error)
 

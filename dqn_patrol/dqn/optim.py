@@ -45,6 +45,13 @@ class Optimizer:
         self.steps = 0
         self.state = {key: np.zeros(size, dtype=np.float32) for key in self.buffers}
         self._views: dict[int, tuple[np.ndarray, torch.Tensor]] = {}
+        self._work = torch.empty(0)
+
+    def _scratch(self, size: int) -> torch.Tensor:
+        """A float32 work buffer of ``size`` entries, kept between steps."""
+        if self._work.numel() != size:
+            self._work = torch.empty(size)
+        return self._work
 
     def _torch(self, a: np.ndarray) -> torch.Tensor:
         """A zero-copy torch view of a flat buffer, made once per buffer (``torch.from_numpy`` is µs per call)."""
@@ -84,7 +91,8 @@ class RMSprop(Optimizer):
         self.steps += 1
         p, g, v = (self._torch(a) for a in (params, grads, self.state["square_avg"]))
         v.mul_(self.alpha).addcmul_(g, g, value=1 - self.alpha)  # v <- alpha v + (1 - alpha) g^2
-        denom = v.clamp_min(FLOAT32_TINY).sqrt_().add_(self.eps)
+        denom = self._scratch(params.size)
+        torch.clamp_min(v, FLOAT32_TINY, out=denom).sqrt_().add_(self.eps)  # into a buffer: no allocation a step
         p.addcdiv_(g, denom, value=-self.lr)  # eq. (6), RMSProp-scaled
 
     def torch_optimizer(self, params: Sequence[torch.Tensor]) -> torch.optim.Optimizer:

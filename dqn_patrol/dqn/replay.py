@@ -2,7 +2,7 @@
 
 A transition (s_t, a_t, r_t, s_{t+1}, flag) is one float32 row
 
-    [ s_t (obs_dim) | s_{t+1} (obs_dim) | a_t | r_t | flag ]     flag: 0, 1 = terminated, 2 = truncated
+    [ s_t (obs_dim) | s_{t+1} (obs_dim) | a_t | r_t | flag ]     flag: 0, 1 = terminated, 2 = truncated (n-step)
 
 so a minibatch is one gather of B rows; the action (< 2^24) and the flag are exact in float32. The K agents
 write in lockstep, so one write position and one size serve them all. Agent k samples with its own generator,
@@ -129,7 +129,9 @@ class ReplayMemory:
         f["next_obs"][at] = next_obs
         f["actions"][at] = actions
         f["rewards"][at] = rewards
-        f["flag"][at] = np.where(truncated, TRUNCATED, terminated)  # terminated (1.0) and truncated never both
+        # Truncation is recorded where it is read, by n-step returns (it ends one); terminated and truncated never
+        # hold together.
+        f["flag"][at] = terminated if self.n_step == 1 else np.where(truncated, TRUNCATED, terminated)
         if self.prioritized:
             self.priorities[agents, i] = self.max_priority[agents]
         self.pos = (i + 1) % self.capacity
@@ -149,7 +151,8 @@ class ReplayMemory:
             for r, k in enumerate(agents):
                 self.rngs[k].random(out=uniform[r])  # each agent's own draw, as its single run draws it
             slots = sample_indices(uniform, self.size)
-        rows = np.take(self.flat, slots * self.num_agents + agents[:, None], axis=0)
+        flat_index = slots if self.num_agents == 1 else slots * self.num_agents + agents[:, None]
+        rows = np.take(self.flat, flat_index, axis=0)
         f = field_views(rows, self.obs_dim)
         flag = f["flag"]
         if self.n_step == 1:

@@ -296,8 +296,7 @@ class Training:
         envs = self.envs = env_rows([s.env for s in self.active])
         envs.mu = mu = mu_at(self.learner.learn_steps, cfg.mu, cfg.variant.mu_switch_step)
         obs = envs.observe()
-        returns = np.array([s.progress.episode_return for s in self.active])  # each seed's episode so far
-        lengths = np.array([s.progress.episode_length for s in self.active], dtype=np.int64)
+        returns = np.array([s.progress.episode_return for s in self.active])  # each seed's episode return so far
         self.phase_start = time.perf_counter()
         if t.checkpoint_every and fresh:
             self.save()  # a run killed before its first checkpoint can then resume too
@@ -322,7 +321,6 @@ class Training:
                 self.replay.add(cols, obs, actions, rewards, next_obs, terminated, truncated)  # into D
                 self.env_steps += 1
                 returns += rewards
-                lengths += 1
                 if self.env_steps > a.learn_start and self.env_steps % a.learn_every == 0:
                     beta = per_beta(self.learner.learn_steps, a.per_beta0, a.per_beta_steps)
                     sample = self.replay.sample(cols, a.batch_size, beta)  # a minibatch for each seed
@@ -343,12 +341,12 @@ class Training:
                 obs = next_obs
                 # -------------------------------------------------------------------------------------------
                 resets = []
-                ended = terminated | truncated
-                for j in np.flatnonzero(ended).tolist() if ended.any() else ():
+                for j in envs.ended:  # the rows whose episode ended at this step
                     if j in stops:
                         continue
                     p = seeds[j].progress
-                    p.env_steps, p.episode_return, p.episode_length = self.env_steps, float(returns[j]), int(lengths[j])
+                    p.env_steps, p.episode_return = self.env_steps, float(returns[j])
+                    p.episode_length = envs.episode_steps(j)
                     p.end_episode(bool(loop_done[j]), self.learner.learn_steps)
                     check = loop_done[j] or p.episode % t.eval_every == 0
                     if check and self.learner.learn_steps > 0 and self._greedy_check(j) and t.stop_on_loop:
@@ -358,7 +356,7 @@ class Training:
                     else:
                         resets.append(j)
                         p.in_episode = True
-                        returns[j], lengths[j] = 0.0, 0
+                        returns[j] = 0.0
                 if resets:
                     obs[resets] = envs.reset(resets)  # s_1 of those seeds' next episodes
                 if bar is not None and self.env_steps % 100 == 0:
@@ -367,9 +365,13 @@ class Training:
                     break
             for j, seed in enumerate(seeds):  # the counters kept in arrays, for a stop or a checkpoint
                 p = seed.progress
-                p.env_steps, p.episode_return, p.episode_length = self.env_steps, float(returns[j]), int(lengths[j])
+                p.env_steps, p.episode_return, p.episode_length = (
+                    self.env_steps,
+                    float(returns[j]),
+                    envs.episode_steps(j),
+                )
             keep = [j for j in range(len(seeds)) if j not in stops]
-            obs, returns, lengths = obs[keep], returns[keep], lengths[keep]
+            obs, returns = obs[keep], returns[keep]
             if stops:
                 self._stop(stops)
             if self.active and t.checkpoint_every and self.env_steps % t.checkpoint_every == 0:
