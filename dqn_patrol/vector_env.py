@@ -2,11 +2,10 @@
 
 Description
     The training loop (:mod:`dqn_patrol.run.loop`) runs K seeds in lockstep, each with its own env of one
-    configuration. Stepping K Python envs one by one costs a few µs per env per step (Python calls and
-    bookkeeping); this class steps all K rows with a handful of fancy-indexed numpy operations, ~1 µs per env
-    at K=32, and reproduces every row's :class:`PatrolRingEnv` bit for bit: the same float32 observations, the
-    same reward floats, the same flags and the same state (:meth:`PatrolRingVectorEnv.write_state` hands a row
-    back to a single env).
+    configuration. This class steps all K rows with a handful of fancy-indexed numpy operations instead of K
+    Python calls, and reproduces every row's :class:`PatrolRingEnv` bit for bit: the same float32
+    observations, the same reward floats (eq. (7) from :mod:`dqn_patrol.reward`), the same flags and the same
+    state (:meth:`PatrolRingVectorEnv.write_state` hands a row back to a single env).
 
 Why per-segment tables are exact
     In an env's own play (``reset()`` without a seed or options, and ``step``), the grid is a function of the

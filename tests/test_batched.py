@@ -59,9 +59,10 @@ def test_agents_stopping_early_leave_the_others_untouched(tmp_path):
 
 
 def test_seed_dirs_hold_a_run_each_that_evaluate_loads(tmp_path):
-    cfg = compose_config(["train.num_seeds=2", *TINY])
+    switch = ["variant.mu_switch_step=60"]  # mu changes at learning step 60: its curve must show it in the batch too
+    cfg = compose_config(["train.num_seeds=2", *switch, *TINY])
     metrics = train(cfg, tmp_path)
-    (single,) = train(compose_config(TINY), tmp_path / "single")
+    (single,) = train(compose_config([*switch, *TINY]), tmp_path / "single")
     for m in metrics:
         run = tmp_path / f"seed{m['seed']}"
         assert json.loads((run / "metrics.json").read_text()) == m
@@ -83,6 +84,7 @@ def test_seed_dirs_hold_a_run_each_that_evaluate_loads(tmp_path):
         assert set(acc.Tags()["scalars"]) == set(single_acc.Tags()["scalars"])
         assert [e.step for e in acc.Scalars("train/loss")] == [50, 100]
         if m["seed"] == 0:  # the same seed's curves, tag by tag (segment and mu included)
+            assert [e.value for e in acc.Scalars("train/mu")] == [pytest.approx(1e-6), 0.0]
             for tag in acc.Tags()["scalars"]:
                 assert [(e.step, e.value) for e in acc.Scalars(tag)] == [
                     (e.step, e.value) for e in single_acc.Scalars(tag)
@@ -146,31 +148,44 @@ def test_every_preset_batched_equals_its_single_runs(tmp_path, algo):
     assert not np.array_equal(vanilla, np.load(tmp_path / "plain" / "losses.npy"))  # the option does something
 
 
-@pytest.mark.parametrize("algo", ["dqn", "rainbow_lite"])
-def test_a_batch_resumes_exactly_from_its_checkpoint(tmp_path, algo):
-    """A batch stopped after a checkpoint (seed dirs of finished seeds kept) resumes to the uninterrupted run."""
-    over = [f"algo={algo}", "train.num_seeds=3", "train.max_episodes=150", "train.stop_on_loop=false"]
+EVERY_OPTION = ["algo=rainbow_lite", "agent.tau=0.05", "agent.max_grad_norm=1.0", "agent.mask_terminal=false"]
+
+
+@pytest.mark.parametrize(
+    ("k", "extra", "kill_at"),
+    [(3, ["algo=dqn"], 3), (3, EVERY_OPTION, 3), (3, EVERY_OPTION, None), (1, EVERY_OPTION, 3)],
+)
+def test_a_run_resumes_exactly_from_its_checkpoint(tmp_path, k, extra, kill_at):
+    """Stopped right after a checkpoint (with n-step returns, priorities, Polyak targets and clipping on), a batch
+    or a single run resumes to the uninterrupted run; seeds that finished before the stop are reported."""
+    over = [*extra, f"train.num_seeds={k}", "train.max_episodes=150", "train.stop_on_loop=false"]
     over += ["train.progress=false", "train.checkpoint_every=300", "train.log_every=20"]
     ref = train(compose_config(over), tmp_path / "ref")
-    cfg = compose_config(over)
-    run = Training(cfg, tmp_path / "run")
+    stops = sorted(m["env_steps"] for m in ref)
+    if kill_at is None:  # the first checkpoint after a seed has stopped, before the last one stops
+        kill_at = stops[0] // 300 + 2  # save n is at env step 300 (n - 1)
+        assert 300 * (kill_at - 1) < stops[-1], stops
+    run = Training(compose_config(over), tmp_path / "run")
     real_save = run.save
     calls = {"n": 0}
 
     def save_then_die() -> None:
         real_save()
         calls["n"] += 1
-        if calls["n"] == 3:  # the fresh-start checkpoint, then env steps 300 and 600
+        if calls["n"] == kill_at:  # the fresh-start checkpoint, then env steps 300, 600, ...
             raise KeyboardInterrupt
 
     run.save = save_then_die  # type: ignore[method-assign]
     with pytest.raises(KeyboardInterrupt):
         run.run()
+    finished_before = len(run.results)
     resumed = train(compose_config(over), tmp_path / "run")
     assert [without_times(m) for m in resumed] == [without_times(m) for m in ref]
     for m in ref:
-        d = f"seed{m['seed']}"
-        np.testing.assert_array_equal(
-            np.load(tmp_path / "run" / d / "losses.npy"), np.load(tmp_path / "ref" / d / "losses.npy")
-        )
-    assert not (tmp_path / "run" / "checkpoint.pt").exists()  # every seed is in its own dir
+        d = f"seed{m['seed']}" if k > 1 else ""
+        ours, theirs = (np.load(tmp_path / name / d / "losses.npy") for name in ("run", "ref"))
+        np.testing.assert_array_equal(ours, theirs)
+    if k > 1:
+        assert not (tmp_path / "run" / "checkpoint.pt").exists()  # every seed is in its own dir
+    if k > 1 and 300 * (kill_at - 1) > stops[0]:
+        assert 1 <= finished_before < k  # some seeds stopped before the kill: reported, the others resumed

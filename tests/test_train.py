@@ -116,3 +116,15 @@ def test_learning_on_an_unseen_small_map(tmp_path, write_map):
     path = write_map(SMALL_RING)
     (m,) = train(compose_config([f"env.map={path}", "env.segments=6", "train.progress=false"]), tmp_path / "small")
     assert m["eval_loop_completed"], m
+
+
+def test_autograd_learner_follows_the_hand_path_from_the_cli(tmp_path):
+    """`agent.autograd=true` trains with torch.autograd + torch.optim: the first learning steps' losses equal the
+    hand path's to float32 rounding (later the runs drift apart, as any two float32 implementations do)."""
+    args = ["variant=dqn", "train.max_env_steps=400", "train.stop_on_loop=false", "train.progress=false"]
+    for name, extra in (("hand", []), ("autograd", ["agent.autograd=true"])):
+        proc = cli("dqn_patrol.train", *args, *extra, f"hydra.run.dir={tmp_path / name}")
+        assert proc.returncode == 0, proc.stderr
+    hand, ref = (np.load(tmp_path / name / "losses.npy") for name in ("hand", "autograd"))
+    assert len(hand) == len(ref) == 40
+    np.testing.assert_allclose(ref[:10], hand[:10], rtol=1e-3)

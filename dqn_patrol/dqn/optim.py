@@ -3,8 +3,7 @@
 Every parameter of every agent lives in one flat numpy array (see :class:`dqn_patrol.dqn.learner.Layout`), so one
 step of any of these optimizers is a handful of whole-buffer in-place operations, whatever the number of layers
 or agents. The operations are torch's in-place tensor ops on zero-copy views of the numpy buffers: the same
-kernels ``torch.optim`` runs (so the updates are torch.optim's bit for bit, which tests/test_optim.py checks),
-and about twice as fast as numpy's on a K = 32 buffer, since torch fuses ``v + c g^2`` and ``p - lr g / d``.
+kernels ``torch.optim`` runs (so the updates are torch.optim's bit for bit, which tests/test_optim.py checks).
 Each update is elementwise: entry i moves by a function of its own gradient and its own state only, with one
 step count for all, which is what keeps K agents stacked in one buffer independent (batched training).
 
