@@ -37,13 +37,18 @@ table2: install
 
 # The DQN extensions (conf/algo/ presets) on ring30 with mu = 0, EXT_SEEDS seeds each in one batched job, then
 # the table: experiments/extensions/ (extensions.md, extensions.csv, completion.png).
+# Every file of conf/algo/ is a preset. Only the full 20-seed run replaces the committed table; a smaller one
+# (EXT_SEEDS=2) writes its report beside its sweep (EXT_OUT to choose).
 EXT_SEEDS ?= 20
-EXT_SWEEP ?= multirun/extensions
+EXT_SWEEP ?= multirun/extensions/seeds$(EXT_SEEDS)
+EXT_OUT ?= $(if $(filter 20,$(EXT_SEEDS)),experiments/extensions,$(EXT_SWEEP)/report)
+comma := ,
+EXT_ALGOS := $(subst $(eval) ,$(comma),$(strip $(basename $(notdir $(wildcard conf/algo/*.yaml)))))
 extensions: install
-	$(PY) -m dqn_patrol.train -m algo=dqn,double,dueling,nstep,per,rainbow_lite variant=dqn seed=0 \
+	$(PY) -m dqn_patrol.train -m algo=$(EXT_ALGOS) variant=dqn seed=0 \
 		train.num_seeds=$(EXT_SEEDS) train.max_env_steps=60000 train.progress=false hydra/launcher=joblib \
 		'hydra.sweep.dir=$(EXT_SWEEP)' 'hydra.sweep.subdir=$${algo}'; \
-	status=$$?; $(PY) -m dqn_patrol.analysis.extensions $(EXT_SWEEP) --out experiments/extensions && exit $$status
+	status=$$?; $(PY) -m dqn_patrol.analysis.extensions $(EXT_SWEEP) --out $(EXT_OUT) && exit $$status
 
 # Speed against Stable-Baselines3 (a bench-only dependency), env ceiling, profile: experiments/bench/results.md.
 bench: install

@@ -20,7 +20,11 @@ from dqn_patrol.env import OBSERVATIONS
 from dqn_patrol.maps import BUILTIN_MAPS
 
 VARIANTS = ("dqn", "mu05", "mu1e6", "changeable")
-ALGOS = ("dqn", "double", "dueling", "nstep", "per", "rainbow_lite")
+CONF_DIR = Path(__file__).resolve().parent.parent / "conf"
+# The presets of conf/algo/ (a new file is a new preset everywhere: the bench, the tests), plain DQN first.
+ALGOS = tuple(sorted((p.stem for p in (CONF_DIR / "algo").glob("*.yaml")), key=lambda name: (name != "dqn", name)))
+FLOAT32_MAX = 3.4028234663852886e38  # the learning step is float32: a larger value overflows at the first step
+MAX_OBSTACLES = 100  # corridor30's five-wide corridor is closed long before; placing more only searches longer
 
 
 class ConfigError(ValueError):
@@ -188,9 +192,9 @@ def validate(cfg: Config) -> None:
     _check(e.actions in (4, 8), "env.actions", e.actions, "allowed 4 or 8")
     _check(e.view_size >= 1 and e.view_size % 2 == 1, "env.view_size", e.view_size, "must be an odd number >= 1")
     _check(e.max_episode_steps >= 1, "env.max_episode_steps", e.max_episode_steps, "must be >= 1")
-    _check(e.obstacles >= 0, "env.obstacles", e.obstacles, "must be >= 0")
+    _check(0 <= e.obstacles <= MAX_OBSTACLES, "env.obstacles", e.obstacles, f"must be in 0..{MAX_OBSTACLES}")
     a = cfg.agent
-    _check(_finite(a.lr) and a.lr > 0, "agent.lr", a.lr, "must be a positive number")
+    _check(_finite(a.lr) and 0 < a.lr <= FLOAT32_MAX, "agent.lr", a.lr, "must be a positive number (float32)")
     _check(_finite(a.gamma) and 0.0 <= a.gamma <= 1.0, "agent.gamma", a.gamma, "must be in [0, 1]")
     _check(a.batch_size >= 1, "agent.batch_size", a.batch_size, "must be a positive integer")
     _check(
@@ -206,27 +210,28 @@ def validate(cfg: Config) -> None:
     _check(len(a.hidden) >= 1 and all(u >= 1 for u in a.hidden), "agent.hidden", a.hidden, "positive widths")
     _check(a.optimizer in OPTIMIZERS, "agent.optimizer", a.optimizer, f"allowed {', '.join(OPTIMIZERS)}")
     _check(a.loss in LOSSES, "agent.loss", a.loss, f"allowed {', '.join(LOSSES)}")
-    _check(_finite(a.huber_delta) and a.huber_delta > 0, "agent.huber_delta", a.huber_delta, "must be > 0")
-    _check(a.n_step >= 1, "agent.n_step", a.n_step, "must be >= 1")
+    hd = a.huber_delta
+    _check(_finite(hd) and 0 < hd <= FLOAT32_MAX, "agent.huber_delta", hd, "must be > 0 (float32)")
+    n_max = min(e.max_episode_steps, a.memory_size)  # no return is longer than an episode or the memory
+    _check(1 <= a.n_step <= n_max, "agent.n_step", a.n_step, f"must be in 1..{n_max} (env.max_episode_steps)")
     _check(_finite(a.per_alpha) and a.per_alpha >= 0, "agent.per_alpha", a.per_alpha, "must be >= 0")
     _check(_finite(a.per_beta0) and 0 <= a.per_beta0 <= 1, "agent.per_beta0", a.per_beta0, "must be in [0, 1]")
     _check(a.per_beta_steps >= 1, "agent.per_beta_steps", a.per_beta_steps, "must be >= 1")
     _check(_finite(a.per_eps) and a.per_eps > 0, "agent.per_eps", a.per_eps, "must be > 0")
     _check(a.tau is None or (_finite(a.tau) and 0 < a.tau <= 1), "agent.tau", a.tau, "must be in (0, 1] or null")
     mg = a.max_grad_norm
-    _check(mg is None or (_finite(mg) and mg > 0), "agent.max_grad_norm", mg, "must be > 0 or null")
+    _check(mg is None or (_finite(mg) and 0 < mg <= FLOAT32_MAX), "agent.max_grad_norm", mg, "must be > 0 or null")
     t = cfg.train
     _check(t.max_episodes >= 0, "train.max_episodes", t.max_episodes, "must be >= 0")
     _check(t.max_env_steps is None or t.max_env_steps >= 0, "train.max_env_steps", t.max_env_steps, ">= 0 or null")
     _check(t.eval_every >= 1, "train.eval_every", t.eval_every, "must be >= 1")
     _check(t.log_every >= 1, "train.log_every", t.log_every, "must be >= 1")
     _check(t.num_seeds >= 1, "train.num_seeds", t.num_seeds, "must be >= 1")
+    last = cfg.seed + t.num_seeds - 1
+    _check(cfg.seed >= 0 and last < 2**32, "seed", cfg.seed, f"seeds seed..seed+num_seeds-1 must be in 0..{2**32 - 1}")
     _check(t.num_seeds == 1 or cfg.device == "cpu", "train.num_seeds", t.num_seeds, "K > 1 runs on device=cpu only")
     ce = t.checkpoint_every
     _check(ce is None or ce >= 1, "train.checkpoint_every", ce, "must be >= 1 or null")
-
-
-CONF_DIR = Path(__file__).resolve().parent.parent / "conf"
 
 
 def compose_config(overrides: list[str] | None = None) -> Config:

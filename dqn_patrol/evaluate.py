@@ -30,8 +30,10 @@ def load_policy(path: Path, device: str = "cpu") -> tuple[Config, PatrolRingEnv,
     from dqn_patrol.run.loop import CHECKPOINT, make_env, make_network
 
     ckpt = path / CHECKPOINT if path.is_dir() else path
-    if not ckpt.is_file():
-        raise CheckpointError(f"{path}: no checkpoint found (expected a run directory holding {CHECKPOINT})")
+    seed_dirs = sorted(p.name for p in path.glob("seed*") if (p / CHECKPOINT).is_file()) if path.is_dir() else []
+    if not ckpt.is_file() or (seed_dirs and not _finished(ckpt)):
+        hint = f"; it holds a batch of seeds: evaluate one of {path}/{{{','.join(seed_dirs)}}}" if seed_dirs else ""
+        raise CheckpointError(f"{path}: no finished run's checkpoint found (expected {CHECKPOINT}){hint}")
     state = load_checkpoint(ckpt)
     try:
         cfg: Config = OmegaConf.to_object(OmegaConf.merge(OmegaConf.structured(Config), state["config"]))  # type: ignore[assignment]
@@ -51,6 +53,10 @@ def load_policy(path: Path, device: str = "cpu") -> tuple[Config, PatrolRingEnv,
             return int(net(torch.from_numpy(obs).to(device)[None]).argmax(dim=1).item())
 
     return cfg, env, policy
+
+
+def _finished(ckpt: Path) -> bool:
+    return ckpt.is_file() and bool(load_checkpoint(ckpt).get("finished"))
 
 
 def draw_route(env: PatrolRingEnv, result: PatrolResult, out: Path, title: str = "") -> None:

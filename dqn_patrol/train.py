@@ -16,12 +16,12 @@ from omegaconf import DictConfig, OmegaConf
 
 from dqn_patrol.config import Config, ConfigError, compose_config, describe_config_error, register_configs, validate
 from dqn_patrol.maps import MapError
-from dqn_patrol.run.checkpoint import CheckpointError
-from dqn_patrol.run.loop import CHECKPOINT, CHECKPOINT_FORMAT, Training, TrainingError, make_env, train
+from dqn_patrol.run.checkpoint import CheckpointError, RunDirBusy
+from dqn_patrol.run.loop import CHECKPOINT, CHECKPOINT_FORMAT, Training, TrainingError, check_memory, make_env, train
 
 __all__ = ["CHECKPOINT", "CHECKPOINT_FORMAT", "Training", "TrainingError", "main", "make_env", "train"]
 
-USER_ERRORS = (ConfigError, MapError, CheckpointError, TrainingError)
+USER_ERRORS = (ConfigError, MapError, CheckpointError, TrainingError, RunDirBusy)
 
 register_configs()
 
@@ -43,7 +43,8 @@ def main(dcfg: DictConfig) -> None:
     for metrics in runs:
         done = "completed" if metrics["eval_loop_completed"] else "did NOT complete"
         print(
-            f"{metrics['variant']} seed {metrics['seed']}: greedy patrol {done} the loop; "
+            f"{metrics['variant']}{'' if cfg.algo == 'dqn' else f' ({cfg.algo})'} seed {metrics['seed']}: "
+            f"greedy patrol {done} the loop; "
             f"{metrics['total_training_steps']} learning steps, {metrics['env_steps']} env steps, "
             f"{metrics['operation_time_s']:.1f} s, final loss {metrics['final_loss']}"
         )
@@ -62,7 +63,8 @@ def precheck(argv: list[str]) -> None:
     try:
         cfg = compose_config(overrides)
         validate(cfg)
-        make_env(cfg)  # parses the map file and finds its loop
+        env = make_env(cfg)  # parses the map file and finds its loop
+        check_memory(cfg, env.obs_dim, env.n_actions)
     except USER_ERRORS as err:
         message = str(err)
     except Exception as err:  # Hydra and OmegaConf raise many types; all of them are a bad command line here

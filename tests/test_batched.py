@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from dqn_patrol.config import compose_config
+from dqn_patrol.config import ALGOS, compose_config
 from dqn_patrol.evaluate import evaluate
 from dqn_patrol.run.checkpoint import CheckpointError, load_checkpoint
 from dqn_patrol.train import CHECKPOINT_FORMAT, Training, TrainingError, train
@@ -90,6 +90,8 @@ def test_seed_dirs_hold_a_run_each_that_evaluate_loads(tmp_path):
                     (e.step, e.value) for e in single_acc.Scalars(tag)
                 ], tag
     assert evaluate(tmp_path / "seed1")["segments"] == 16
+    with pytest.raises(CheckpointError, match=r"a batch of seeds: evaluate one of .*seed0,seed1"):
+        evaluate(tmp_path)  # the batch's own dir: pointed to its seeds
     assert (tmp_path / "seed1" / "route.png").is_file()
     # Started again: finished seeds are reported, not retrained; a missing seed trains alone, as before.
     assert train(cfg, tmp_path) == metrics
@@ -129,7 +131,7 @@ def test_learning_every_agent_of_a_default_batch_patrols_ring30(tmp_path):
     assert losses.shape == (fastest["total_training_steps"],)
 
 
-PRESETS = ["double", "dueling", "nstep", "per", "rainbow_lite"]
+PRESETS = [a for a in ALGOS if a != "dqn"]  # every file of conf/algo/
 
 
 @pytest.mark.parametrize("algo", PRESETS)

@@ -1,4 +1,4 @@
-"""The hand-written optimizers of eq. (6) (dqn_patrol/optim.py) against torch.optim."""
+"""The hand-written optimizers of eq. (6) (dqn_patrol/dqn/optim.py) against torch.optim."""
 
 from __future__ import annotations
 

@@ -52,6 +52,19 @@ def assert_one_line_error(proc: subprocess.CompletedProcess[str], *needles: str)
         ("env.segments=0", "env.segments"),
         ("env.map=no/such/map.txt", "no/such/map.txt"),
         ("device=tpu", "device=tpu"),
+        ("seed=-1", "seed=-1"),
+        ("seed=4294967296", "seed=4294967296"),
+        ("agent.lr=1e300", "agent.lr"),
+        ("agent.memory_size=1000000000", "agent.memory_size=1000000000"),
+        ("train.num_seeds=1000000", "train.num_seeds=1000000"),
+        ("agent.hidden=[100000,100000]", "agent.hidden"),
+        ("env.obstacles=1000000", "env.obstacles"),
+        ("agent.n_step=0", "agent.n_step"),
+        ("agent.loss=foo", "agent.loss=foo"),
+        ("agent.tau=2", "agent.tau"),
+        ("agent.max_grad_norm=-1", "agent.max_grad_norm"),
+        ("agent.per_alpha=-1", "agent.per_alpha"),
+        ("algo=nope", "algo=nope"),
     ],
 )
 def test_bad_values_get_a_one_line_error_and_no_result(tmp_path, override, needle):
@@ -249,3 +262,52 @@ def test_batched_mode_on_cuda_is_refused_in_one_line(monkeypatch):
     validate(compose_config(["device=cuda"]))  # a single run may use the GPU
     with pytest.raises(ConfigError, match=r"^train\.num_seeds=4: K > 1 runs on device=cpu only$"):
         validate(compose_config(["device=cuda", "train.num_seeds=4"]))
+
+
+class _Payload:
+    """Unpickling this runs code (as a crafted checkpoint would): it creates the file named in it."""
+
+    def __init__(self, marker: str) -> None:
+        self.marker = marker
+
+    def __reduce__(self):
+        return (os.system, (f"touch {self.marker}",))
+
+
+def test_loading_a_run_dir_never_executes_code_from_it(tmp_path):
+    """A crafted checkpoint.pt is refused in one line by resume and by evaluate; its payload never runs."""
+    import torch
+
+    run = tmp_path / "run"
+    args = ["train.max_env_steps=300", "train.stop_on_loop=false", "train.progress=false", f"hydra.run.dir={run}"]
+    assert train_cli(*args).returncode == 0
+    marker = tmp_path / "pwned"
+    state = load_checkpoint(run / "checkpoint.pt")
+    torch.save({**state, "extra": _Payload(str(marker))}, run / "checkpoint.pt")
+    (run / "metrics.json").unlink()
+    assert_one_line_error(train_cli(*args), "checkpoint.pt", "refusing to load")
+    proc = subprocess.run([PYTHON, "-m", "dqn_patrol.evaluate", str(run)], cwd=ROOT, capture_output=True, text=True)
+    assert_one_line_error(proc, "refusing to load")
+    assert not marker.exists()
+
+
+def test_a_second_writer_of_a_run_dir_is_refused(tmp_path):
+    """While another process holds the run dir, a run on it is refused in one line and writes nothing."""
+    import fcntl
+
+    run = tmp_path / "run"
+    run.mkdir()
+    with open(run / ".lock", "a") as fh:
+        fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)  # as a training process holds it
+        proc = train_cli("train.max_env_steps=300", "train.progress=false", f"hydra.run.dir={run}")
+        assert_one_line_error(proc, str(run), "another process")
+    assert not (run / "checkpoint.pt").exists() and not (run / "metrics.json").exists()
+    assert train_cli("train.max_env_steps=300", "train.progress=false", f"hydra.run.dir={run}").returncode == 0
+
+
+def test_a_failed_write_leaves_no_temp_file(tmp_path):
+    from dqn_patrol.run.checkpoint import write_json
+
+    with pytest.raises(TypeError):
+        write_json(tmp_path / "m.json", {"x": object()})  # fails halfway, as a full disk would
+    assert list(tmp_path.iterdir()) == []

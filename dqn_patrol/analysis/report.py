@@ -70,8 +70,8 @@ def _intro(jobs: Sequence[Job], sweep: Path, resamples: int, seed: int) -> list[
         f"Sweep `{sweep}`: {finished} runs finished, {len(jobs) - finished} failed.",
         f"Cells: mean [95% percentile bootstrap interval, {resamples} resamples, seed {seed}] (runs with a value /"
         " finished runs). Paper rows are Table 2 of Zheng et al. (2022). Operation time: a run's own wall time, or"
-        " in a batched job (`train.num_seeds`) the seed's share of the batch's wall time (README, note 12); neither"
-        " is comparable with the paper's seconds.",
+        " in a batched job (`train.num_seeds`) the seed's share of the batch's wall time (reproduction note 12,"
+        " docs/reproduction.md); neither is comparable with the paper's seconds.",
     ]
 
 

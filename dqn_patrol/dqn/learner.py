@@ -265,7 +265,7 @@ class TorchLearner:
         self.learn_steps = 0
 
     def _t(self, x: np.ndarray) -> torch.Tensor:
-        return torch.from_numpy(np.ascontiguousarray(x)).to(self.device)
+        return torch.from_numpy(np.array(x)).to(self.device)  # a copy: some batch arrays are read-only views
 
     def greedy(self, obs: np.ndarray) -> np.ndarray:
         with torch.no_grad():

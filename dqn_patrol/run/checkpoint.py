@@ -1,15 +1,20 @@
 """Atomic files: a checkpoint or a result is written to a temporary file beside it, then renamed.
 
 A rename within one directory is atomic on POSIX, so a reader (or a run started again after SIGKILL) sees
-either the previous complete file or the new complete file, never a half-written one.
+either the previous complete file or the new complete file, never a half-written one. A checkpoint is loaded
+with torch's restricted unpickler (``weights_only=True``) that builds tensors, numpy arrays of plain dtypes
+and Python containers and numbers only: nothing in a run directory can run code when it is loaded.
 """
 
 from __future__ import annotations
 
+import fcntl
 import json
 import os
 import pickle
 import zipfile
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -23,22 +28,64 @@ class CheckpointError(RuntimeError):
 
 def _atomic_write(path: Path, write: Any) -> None:
     tmp = path.with_name(f".{path.name}.tmp")
-    with open(tmp, "wb") as fh:
-        write(fh)
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, path)
+    try:
+        with open(tmp, "wb") as fh:
+            write(fh)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)  # a failed write (disk full, a kill signal raised here) leaves nothing behind
+        raise
+
+
+class RunDirBusy(RuntimeError):
+    """Another process is writing this run directory."""
+
+
+@contextmanager
+def run_dir_lock(run_dir: Path) -> Iterator[None]:
+    """Hold an exclusive lock on ``run_dir`` (a ``.lock`` file, released when the process ends, even by SIGKILL)."""
+    run_dir.mkdir(parents=True, exist_ok=True)
+    with open(run_dir / ".lock", "a") as fh:
+        try:
+            fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise RunDirBusy(
+                f"{run_dir} is being written by another process; wait for it or use another hydra.run.dir"
+            ) from None
+        yield
 
 
 def save_checkpoint(path: Path, state: dict[str, Any]) -> None:
     _atomic_write(path, lambda fh: torch.save(state, fh))
 
 
+# What a checkpoint may hold besides tensors and plain Python values: numpy arrays of these dtypes.
+_DTYPES = (np.float32, np.float64, np.int64, np.int32, np.int8, np.uint8, np.bool_)
+SAFE_GLOBALS = [
+    np._core.multiarray._reconstruct,  # type: ignore[attr-defined]
+    np.ndarray,
+    np.dtype,
+    bytes,  # an array's raw data
+    *(type(np.dtype(d)) for d in _DTYPES),
+]
+
+
 def load_checkpoint(path: Path) -> dict[str, Any]:
     try:
-        # weights_only=False: the checkpoint holds numpy arrays and generator states we wrote ourselves.
-        state = torch.load(path, map_location="cpu", weights_only=False)
-    except (RuntimeError, EOFError, OSError, ValueError, pickle.UnpicklingError, zipfile.BadZipFile) as err:
+        with torch.serialization.safe_globals(SAFE_GLOBALS):
+            state = torch.load(path, map_location="cpu", weights_only=True)
+    except pickle.UnpicklingError as err:
+        if "weights_only" in str(err) or "Unsupported global" in str(err):
+            raise CheckpointError(
+                f"checkpoint {path} holds objects other than arrays, tensors and plain values; refusing to load it "
+                "(it was not written by dqn_patrol)"
+            ) from None
+        raise CheckpointError(
+            f"checkpoint {path} is corrupt or truncated (UnpicklingError); delete it to start this run again"
+        ) from None
+    except (RuntimeError, EOFError, OSError, ValueError, zipfile.BadZipFile) as err:
         raise CheckpointError(
             f"checkpoint {path} is corrupt or truncated ({err.__class__.__name__}); "
             "delete it to start this run again from scratch"

@@ -34,7 +34,7 @@ from dqn_patrol.dqn.network import QNetwork
 from dqn_patrol.dqn.replay import ReplayMemory
 from dqn_patrol.env import PatrolRingEnv
 from dqn_patrol.patrol import greedy_patrol
-from dqn_patrol.run.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
+from dqn_patrol.run.checkpoint import CheckpointError, load_checkpoint, run_dir_lock, save_checkpoint
 from dqn_patrol.run.record import METRICS, Progress, log_learn, metrics, write_results
 from dqn_patrol.schedule import mu_at, per_beta
 from dqn_patrol.vector_env import PatrolRingVectorEnv, SingleEnvRows, env_rows
@@ -42,7 +42,7 @@ from dqn_patrol.vector_env import PatrolRingVectorEnv, SingleEnvRows, env_rows
 CHECKPOINT = "checkpoint.pt"
 # 3: one loop for K seeds; a checkpoint holds {seed: state}, the replay rows with their flags and priorities.
 CHECKPOINT_FORMAT = 3
-RESUME_FREE_KEYS = ("train.progress", "device")  # change how a run is shown or placed, not what it computes
+RESUME_FREE_KEYS = ("train.progress",)  # changes how a run is shown, not what it computes (device does: the learner)
 DIVERGED = "loss_not_finite"  # a stop that writes no results and fails the run at its end
 
 
@@ -68,6 +68,38 @@ def make_env(cfg: Config) -> PatrolRingEnv:
 def make_network(cfg: Config, env: PatrolRingEnv) -> QNetwork:
     a = cfg.agent
     return QNetwork(env.obs_dim, env.n_actions, a.hidden, a.dueling)
+
+
+def memory_needed(cfg: Config, obs_dim: int, n_actions: int) -> int:
+    """Bytes a run of ``cfg`` allocates up front: the K replay memories and the K agents' flat buffers."""
+    from dqn_patrol.dqn.network import layer_shapes
+    from dqn_patrol.dqn.replay import row_width
+
+    a, k = cfg.agent, cfg.train.num_seeds
+    replay = k * a.memory_size * (4 * row_width(obs_dim) + (8 if a.prioritized else 0))
+    params = sum(i * o + o for i, o in layer_shapes(obs_dim, a.hidden, n_actions, a.dueling))
+    buffers = 4 + {"sgd": 0, "rmsprop": 2, "adam": 2}[a.optimizer]  # weights, target, grads, a torch net, state
+    widest = max([obs_dim, *a.hidden, n_actions])
+    activations = 4 * k * a.batch_size * widest * 4 * (len(a.hidden) + 2)  # forward and backward of a minibatch
+    return replay + 4 * k * params * buffers + activations
+
+
+def check_memory(cfg: Config, obs_dim: int, n_actions: int) -> None:
+    """Refuse a run that cannot fit in this machine's available memory, before anything is allocated."""
+    try:
+        with open("/proc/meminfo") as fh:
+            info = dict(line.split(":", 1) for line in fh)
+        available = int(info["MemAvailable"].split()[0]) * 1024
+    except (OSError, KeyError, ValueError):
+        return  # not Linux: nothing to compare with
+    need = memory_needed(cfg, obs_dim, n_actions)
+    if need > available:
+        a = cfg.agent
+        raise ConfigError(
+            f"agent.memory_size={a.memory_size}, agent.hidden={list(a.hidden)}, train.num_seeds="
+            f"{cfg.train.num_seeds}: needs {need / 2**30:.1f} GiB, {available / 2**30:.1f} GiB available; "
+            "make them smaller"
+        )
 
 
 def seeded_generators(seed: int) -> tuple[np.random.Generator, np.random.Generator]:
@@ -133,6 +165,8 @@ class Training:
         validate(cfg)
         self.cfg, self.run_dir = cfg, run_dir
         k = cfg.train.num_seeds
+        probe = make_env(cfg)
+        check_memory(cfg, probe.obs_dim, probe.n_actions)
         torch.set_num_threads(1)  # a tiny network: threads only add overhead and nondeterminism
         self.seeds: list[Seed] = []
         nets, replay_rngs = [], []
@@ -190,9 +224,14 @@ class Training:
 
     def _report_finished(self, seed: Seed, state: dict[str, Any]) -> None:
         print(f"run already finished: {seed.run_dir} (delete {CHECKPOINT} to train again)", file=sys.stderr)
-        result: dict[str, Any] = state["metrics"]
+        try:
+            result: dict[str, Any] = dict(state["metrics"])
+            losses = list(state["seeds"][str(seed.cfg.seed)]["progress"]["losses"])
+        except (KeyError, TypeError, ValueError) as err:
+            raise CheckpointError(
+                f"checkpoint {seed.run_dir / CHECKPOINT} does not hold a finished run's results ({err!r})"
+            ) from None
         if not (seed.run_dir / METRICS).exists() or not (seed.run_dir / "losses.npy").exists():
-            losses = state["seeds"][str(seed.cfg.seed)]["progress"]["losses"]
             write_results(seed.run_dir, losses, result)
         self.results[seed.cfg.seed] = result
 
@@ -243,6 +282,8 @@ class Training:
         restored = self._start()
         self.active = [s for s in self.seeds if s.cfg.seed not in self.results]
         if not self.active:
+            if len(self.seeds) > 1:  # killed after its last seed finished, before the batch's file was removed
+                (self.run_dir / CHECKPOINT).unlink(missing_ok=True)
             return [self.results[s.cfg.seed] for s in self.seeds]
         self.learner.keep([s.column for s in self.active])
         for row, seed in enumerate(self.active):
@@ -276,7 +317,9 @@ class Training:
             if len(self.seeds) == 1:
                 raise TrainingError(f"{self.failures[0]}; stopped{kept} (try a smaller agent.lr)")
             others = f"the other seeds are in {self.run_dir}" if len(self.failures) < len(self.seeds) else "none left"
-            raise TrainingError("; ".join(self.failures) + f" (no results for them; {others}{kept})")
+            raise TrainingError(
+                "; ".join(self.failures) + f" (no results for it; {others}; train it again in a new run dir)"
+            )
         if len(self.seeds) > 1 and (self.run_dir / CHECKPOINT).exists():
             (self.run_dir / CHECKPOINT).unlink()  # every seed is in its own dir now
         return [self.results[s.cfg.seed] for s in self.seeds]
@@ -440,6 +483,9 @@ class Training:
 
 
 def train(cfg: Config, run_dir: Path) -> list[dict[str, Any]]:
-    """Train (or resume) the ``train.num_seeds`` seeds of ``cfg`` in ``run_dir``; each seed's metrics, in order."""
-    run_dir.mkdir(parents=True, exist_ok=True)
-    return Training(cfg, run_dir).run()
+    """Train (or resume) the ``train.num_seeds`` seeds of ``cfg`` in ``run_dir``; each seed's metrics, in order.
+
+    One process at a time writes a run dir: a second one is refused (:class:`RunDirBusy`) and changes nothing.
+    """
+    with run_dir_lock(run_dir):
+        return Training(cfg, run_dir).run()
