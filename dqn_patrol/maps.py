@@ -149,7 +149,7 @@ def load_map(spec: str, seed: int = 0, obstacles: int = 12) -> PatrolMap:
     if not path.is_file():
         raise MapError(f"env.map={spec}: no such map file; use ring30, corridor30 or the path of an ASCII map")
     try:
-        text = path.read_text(encoding="utf-8")
+        text = path.read_text(encoding="utf-8-sig")  # a UTF-8 byte-order mark, as some editors write, is not a cell
     except (OSError, UnicodeDecodeError) as err:
         raise MapError(f"map file {spec}: cannot be read as UTF-8 text ({err.__class__.__name__})") from None
     return parse_ascii(text, str(spec))

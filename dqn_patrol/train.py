@@ -57,9 +57,18 @@ def precheck(argv: list[str]) -> None:
     such error (an unknown key, a value of the wrong type, an unknown variant, a value out of range, a malformed
     map file) into one line on stderr and exit status 2. Multiruns and Hydra's own flags go to Hydra as they are.
     """
+    for arg in argv:  # every key exists in the schema: adding (+) or deleting (~) one is a typo or a silent no-op
+        if arg[:1] in "+~" and not arg.lstrip("+~").startswith(("hydra.", "hydra/")):
+            key = arg.lstrip("+~").split("=", 1)[0]
+            print(
+                f"error: {arg}: config keys cannot be added or deleted here ({key!r}: set an existing key with "
+                f"key=value; `python -m dqn_patrol.train --cfg job` lists them)",
+                file=sys.stderr,
+            )
+            sys.exit(2)
     if any(arg.startswith("-") for arg in argv):
         return
-    overrides = [arg for arg in argv if not arg.lstrip("+~").startswith(("hydra.", "hydra/"))]
+    overrides = [arg for arg in argv if not arg.startswith(("hydra.", "hydra/"))]
     try:
         cfg = compose_config(overrides)
         validate(cfg)

@@ -276,14 +276,12 @@ class _Payload:
 
 def test_loading_a_run_dir_never_executes_code_from_it(tmp_path):
     """A crafted checkpoint.pt is refused in one line by resume and by evaluate; its payload never runs."""
-    import torch
-
     run = tmp_path / "run"
     args = ["train.max_env_steps=300", "train.stop_on_loop=false", "train.progress=false", f"hydra.run.dir={run}"]
     assert train_cli(*args).returncode == 0
     marker = tmp_path / "pwned"
     state = load_checkpoint(run / "checkpoint.pt")
-    torch.save({**state, "extra": _Payload(str(marker))}, run / "checkpoint.pt")
+    save_checkpoint(run / "checkpoint.pt", {**state, "extra": _Payload(str(marker))})  # a valid checksum, too
     (run / "metrics.json").unlink()
     assert_one_line_error(train_cli(*args), "checkpoint.pt", "refusing to load")
     proc = subprocess.run([PYTHON, "-m", "dqn_patrol.evaluate", str(run)], cwd=ROOT, capture_output=True, text=True)
@@ -311,3 +309,51 @@ def test_a_failed_write_leaves_no_temp_file(tmp_path):
     with pytest.raises(TypeError):
         write_json(tmp_path / "m.json", {"x": object()})  # fails halfway, as a full disk would
     assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize("override", ["+train.max_env_step=5", "+agent.foo=1", "~seed"])
+def test_adding_or_deleting_config_keys_is_refused(tmp_path, override):
+    proc = train_cli(override, "train.max_env_steps=300", f"hydra.run.dir={tmp_path / 'run'}")
+    assert_one_line_error(proc, override, "cannot be added or deleted")
+    assert not (tmp_path / "run").exists()
+
+
+def test_a_finished_rerun_repairs_edited_results(tmp_path):
+    """metrics.json or losses.npy edited or truncated after the run: the rerun restores them from the checkpoint."""
+    run = tmp_path / "run"
+    args = ["train.max_env_steps=500", "train.stop_on_loop=false", "train.progress=false", f"hydra.run.dir={run}"]
+    assert train_cli(*args).returncode == 0
+    metrics, losses = (run / "metrics.json").read_text(), (run / "losses.npy").read_bytes()
+    (run / "metrics.json").write_text(metrics.replace('"seed": 0', '"seed": 7'))
+    (run / "losses.npy").write_bytes(losses[:100])
+    again = train_cli(*args)
+    assert again.returncode == 0 and "rewritten" in again.stderr
+    assert (run / "metrics.json").read_text() == metrics and (run / "losses.npy").read_bytes() == losses
+
+
+def test_a_map_file_with_a_byte_order_mark_loads(tmp_path, write_map):
+    from dqn_patrol.maps import load_map
+    from tests.conftest import SMALL_RING
+
+    plain_path = write_map(SMALL_RING, "plain.txt")
+    plain = load_map(str(plain_path))
+    path = tmp_path / "bom.txt"
+    path.write_bytes(b"\xef\xbb\xbf" + plain_path.read_bytes())
+    assert np.array_equal(load_map(str(path)).grid, plain.grid)
+
+
+def test_every_single_bit_flip_of_a_checkpoint_is_refused(tmp_path):
+    """30 bit flips spread over the file: each one is refused (checksum), never resumed with changed numbers."""
+    from dqn_patrol.run.checkpoint import CheckpointError
+
+    run = tmp_path / "run"
+    args = ["train.max_env_steps=400", "train.stop_on_loop=false", "train.progress=false", f"hydra.run.dir={run}"]
+    assert train_cli(*args).returncode == 0
+    good = (run / "checkpoint.pt").read_bytes()
+    rng = np.random.default_rng(0)
+    for position in rng.choice(len(good) * 8, size=30, replace=False):
+        bad = bytearray(good)
+        bad[position // 8] ^= 1 << (position % 8)
+        (tmp_path / "flipped.pt").write_bytes(bytes(bad))
+        with pytest.raises(CheckpointError):
+            load_checkpoint(tmp_path / "flipped.pt")

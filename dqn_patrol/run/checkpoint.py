@@ -1,14 +1,19 @@
 """Atomic files: a checkpoint or a result is written to a temporary file beside it, then renamed.
 
 A rename within one directory is atomic on POSIX, so a reader (or a run started again after SIGKILL) sees
-either the previous complete file or the new complete file, never a half-written one. A checkpoint is loaded
-with torch's restricted unpickler (``weights_only=True``) that builds tensors, numpy arrays of plain dtypes
-and Python containers and numbers only: nothing in a run directory can run code when it is loaded.
+either the previous complete file or the new complete file, never a half-written one.
+
+A checkpoint file is ``MAGIC``, the SHA-256 of the payload, then the payload (``torch.save`` of the state): a
+changed or truncated file fails the digest and is refused, never loaded with other numbers. The payload is
+loaded with torch's restricted unpickler (``weights_only=True``), which builds tensors, numpy arrays of plain
+dtypes and Python containers and numbers only: nothing in a run directory can run code when it is loaded.
 """
 
 from __future__ import annotations
 
 import fcntl
+import hashlib
+import io
 import json
 import os
 import pickle
@@ -57,8 +62,14 @@ def run_dir_lock(run_dir: Path) -> Iterator[None]:
         yield
 
 
+MAGIC = b"dqn_patrol checkpoint\n"
+
+
 def save_checkpoint(path: Path, state: dict[str, Any]) -> None:
-    _atomic_write(path, lambda fh: torch.save(state, fh))
+    buffer = io.BytesIO()
+    torch.save(state, buffer)
+    payload = buffer.getvalue()
+    _atomic_write(path, lambda fh: fh.write(MAGIC + hashlib.sha256(payload).digest() + payload))
 
 
 # What a checkpoint may hold besides tensors and plain Python values: numpy arrays of these dtypes.
@@ -74,8 +85,20 @@ SAFE_GLOBALS = [
 
 def load_checkpoint(path: Path) -> dict[str, Any]:
     try:
+        data = path.read_bytes()
+    except OSError as err:
+        raise CheckpointError(f"checkpoint {path} cannot be read ({err.strerror})") from None
+    if not data.startswith(MAGIC):
+        raise CheckpointError(f"checkpoint {path} is not a dqn_patrol checkpoint of this version")
+    digest, payload = data[len(MAGIC) : len(MAGIC) + 32], data[len(MAGIC) + 32 :]
+    if hashlib.sha256(payload).digest() != digest:
+        raise CheckpointError(
+            f"checkpoint {path} is corrupt or truncated (its checksum does not match); "
+            "delete it to start this run again from scratch"
+        )
+    try:
         with torch.serialization.safe_globals(SAFE_GLOBALS):
-            state = torch.load(path, map_location="cpu", weights_only=True)
+            state = torch.load(io.BytesIO(payload), map_location="cpu", weights_only=True)
     except pickle.UnpicklingError as err:
         if "weights_only" in str(err) or "Unsupported global" in str(err):
             raise CheckpointError(

@@ -35,7 +35,7 @@ from dqn_patrol.dqn.replay import ReplayMemory
 from dqn_patrol.env import PatrolRingEnv
 from dqn_patrol.patrol import greedy_patrol
 from dqn_patrol.run.checkpoint import CheckpointError, load_checkpoint, run_dir_lock, save_checkpoint
-from dqn_patrol.run.record import METRICS, Progress, log_learn, metrics, write_results
+from dqn_patrol.run.record import LOSSES, METRICS, Progress, log_learn, metrics, results_match, write_results
 from dqn_patrol.schedule import mu_at, per_beta
 from dqn_patrol.vector_env import PatrolRingVectorEnv, SingleEnvRows, env_rows
 
@@ -231,7 +231,9 @@ class Training:
             raise CheckpointError(
                 f"checkpoint {seed.run_dir / CHECKPOINT} does not hold a finished run's results ({err!r})"
             ) from None
-        if not (seed.run_dir / METRICS).exists() or not (seed.run_dir / "losses.npy").exists():
+        if not results_match(seed.run_dir, losses, result):
+            if (seed.run_dir / METRICS).exists() or (seed.run_dir / LOSSES).exists():
+                print(f"{seed.run_dir}: {METRICS} or {LOSSES} differ from the checkpoint; rewritten", file=sys.stderr)
             write_results(seed.run_dir, losses, result)
         self.results[seed.cfg.seed] = result
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -108,6 +109,17 @@ def metrics(cfg: Config, p: Progress, learn_steps: int, final: PatrolResult, obs
         "stop_reason": p.stop_reason,
         "replay_bytes_per_transition": ReplayMemory.bytes_per_transition(obs_dim),
     }
+
+
+def results_match(run_dir: Path, losses: list[float], result: dict[str, Any]) -> bool:
+    """Whether ``run_dir``'s ``metrics.json`` and ``losses.npy`` hold exactly ``result`` and ``losses``."""
+    try:
+        on_disk = json.loads((run_dir / METRICS).read_text())
+        curve = np.load(run_dir / LOSSES, allow_pickle=False)
+    except (OSError, ValueError):  # missing, truncated or not JSON / .npy
+        return False
+    expected = json.loads(json.dumps(result, sort_keys=True))  # as write_json stores it
+    return on_disk == expected and np.array_equal(curve, np.asarray(losses, dtype=np.float32))
 
 
 def write_results(run_dir: Path, losses: list[float], result: dict[str, Any]) -> None:
