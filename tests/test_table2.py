@@ -247,3 +247,26 @@ def test_table2_script_batched_and_not_give_the_same_runs(tmp_path):
         rows[batched] = [{k: v for k, v in r.items() if k not in HOW_RUN} for r in runs]
     assert len(rows["1"]) == 10 and {r["group"] for r in rows["1"]} >= {"mu05", "dqn, env.segments=1"}
     assert rows["1"] == rows["0"]
+
+
+def test_every_seed_of_a_batched_job_is_a_run_or_a_listed_failure(tmp_path: Path):
+    """A batch of 4 whose seed 2 diverged counts 3 runs and 1 failure; a batch that left nothing counts 4."""
+    sweep = tmp_path / "sweep"
+    for rel, seeds_done in (("dqn/seed0/0", [0, 1, 3]), ("mu05/seed0/1", [])):
+        job = sweep / rel
+        variant = rel.split("/")[0]
+        (job / ".hydra").mkdir(parents=True)
+        overrides = [f"variant={variant}", "seed=0", "train.num_seeds=4"]
+        (job / ".hydra" / "overrides.yaml").write_text(yaml.safe_dump(overrides))
+        config = {"variant": {"name": variant}, "seed": 0, "train": {"num_seeds": 4, "max_env_steps": 1000}}
+        (job / ".hydra" / "config.yaml").write_text(yaml.safe_dump(config))
+        for s in seeds_done:
+            (job / f"seed{s}").mkdir()
+            m = {"variant": variant, "seed": s, **run_metrics(1.0, 300, True)}
+            (job / f"seed{s}" / "metrics.json").write_text(json.dumps(m))
+            np.save(job / f"seed{s}" / "losses.npy", step_curve(200, 300))
+    jobs = load_sweep(sweep)
+    assert len(jobs) == 8
+    failed = sorted((j.variant, j.seed, j.reason) for j in jobs if j.metrics is None)
+    assert [(v, s) for v, s, _ in failed] == [("dqn", 2), ("mu05", 0), ("mu05", 1), ("mu05", 2), ("mu05", 3)]
+    assert "seed 2 of a batch of 4" in failed[0][2]

@@ -1,8 +1,9 @@
 """Reading a sweep dir into :class:`~dqn_patrol.analysis.jobs.Job` rows, failed jobs included.
 
 Hydra job dirs are those holding ``.hydra/``, run dirs those holding ``metrics.json`` (a batched ``train.num_seeds``
-job holds one per seed below it), at any depth. A job with no ``metrics.json`` at or below it is a failed job: it
-is kept, with its overrides and why, never dropped.
+job holds one per seed below it), at any depth. Every run a job was to produce is in the result: a run without
+``metrics.json`` (a job that failed, or one seed of a batch that diverged or was killed) is a failed run, kept
+with its overrides and why, never dropped; a failed batch of K seeds is K failed runs.
 """
 
 from __future__ import annotations
@@ -98,25 +99,38 @@ def _read_run(run_dir: Path, overrides: list[str], config: dict[str, Any]) -> Jo
     return job
 
 
+def _expected_runs(job_dir: Path, config: dict[str, Any]) -> list[tuple[Path, int | None]]:
+    """The run dirs (and seeds) a job was to write: itself, or ``seed{s}/`` for each seed of a batch."""
+    train = config.get("train") or {}
+    k, seed = _int_or_none(train.get("num_seeds")), _int_or_none(config.get("seed"))
+    if k is None or k <= 1 or seed is None:
+        return [(job_dir, seed)]
+    return [(job_dir / f"seed{seed + i}", seed + i) for i in range(k)]
+
+
 def load_sweep(sweep: Path) -> list[Job]:
     """Every run and every failed job under ``sweep``, in path order."""
     hydra_dirs, run_dirs = _walk(sweep)
     hydra_set = set(hydra_dirs)
     jobs: list[Job] = []
-    covered: set[Path] = set()
     for run_dir in run_dirs:
         hdir = _nearest_hydra(run_dir, hydra_set, sweep)
         overrides, config = _read_hydra(hdir) if hdir else ([], {})
-        if hdir:
-            covered.add(hdir)
         jobs.append(_read_run(run_dir, overrides, config))
+    found = {job.path for job in jobs}
     for hdir in hydra_dirs:
-        if hdir not in covered:
-            overrides, config = _read_hydra(hdir)
+        overrides, config = _read_hydra(hdir)
+        for run_dir, seed in _expected_runs(hdir, config):
+            if run_dir in found:
+                continue
             why = f"no {METRICS_FILE}"
             if (hdir / "checkpoint.pt").exists():
                 why += " (a checkpoint.pt: killed or still running)"
-            jobs.append(_failed(hdir, overrides, config, why))
+            elif run_dir != hdir:
+                why += f" for seed {seed} of a batch of {len(_expected_runs(hdir, config))} (diverged or killed)"
+            failed = _failed(run_dir, overrides, config, why)
+            failed.seed = seed if seed is not None else failed.seed
+            jobs.append(failed)
     for job in jobs:
         job.group = group_label(job.variant, job.overrides)
     return sorted(jobs, key=lambda j: str(j.path))
