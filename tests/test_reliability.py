@@ -357,3 +357,19 @@ def test_every_single_bit_flip_of_a_checkpoint_is_refused(tmp_path):
         (tmp_path / "flipped.pt").write_bytes(bytes(bad))
         with pytest.raises(CheckpointError):
             load_checkpoint(tmp_path / "flipped.pt")
+
+
+def test_a_map_edited_in_place_is_not_resumed_and_a_code_change_is_said(tmp_path, write_map):
+    from tests.conftest import SMALL_RING
+
+    path = write_map(SMALL_RING, "mine.txt")
+    run = tmp_path / "run"
+    args = [f"env.map={path}", "env.segments=6", "train.max_env_steps=300", "train.stop_on_loop=false"]
+    args += ["train.progress=false", f"hydra.run.dir={run}"]
+    assert train_cli(*args).returncode == 0
+    state = load_checkpoint(run / "checkpoint.pt")
+    save_checkpoint(run / "checkpoint.pt", {**state, "identity": {**state["identity"], "code": "0" * 64}})
+    again = train_cli(*args)
+    assert again.returncode == 0 and "warning:" in again.stderr and "other dqn_patrol code" in again.stderr
+    path.write_text(path.read_text().replace("#.", "##", 1))  # the same path, another map
+    assert_one_line_error(train_cli(*args), "env.map", "differs from the one")

@@ -18,6 +18,7 @@ Times. While n seeds train, each is charged 1/n of every wall second; its ``oper
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import sys
 import time
 from dataclasses import asdict, dataclass, field
@@ -127,6 +128,34 @@ def config_mismatch(saved: dict[str, Any], current: dict[str, Any]) -> str | Non
     return None
 
 
+def identity(cfg: Config) -> dict[str, str]:
+    """What defines a run beyond its config values: the map file's contents and the code's (SHA-256 each)."""
+    package = Path(__file__).resolve().parent.parent
+    code = hashlib.sha256()
+    for source in sorted(package.rglob("*.py")):
+        code.update(source.relative_to(package).as_posix().encode() + b"\0" + source.read_bytes())
+    map_path = Path(cfg.env.map)
+    map_digest = hashlib.sha256(map_path.read_bytes()).hexdigest() if map_path.is_file() else cfg.env.map
+    return {"map": map_digest, "code": code.hexdigest()}
+
+
+def check_identity(saved: dict[str, str] | None, cfg: Config, path: Path) -> None:
+    """Refuse a run dir whose map file changed since it was written; warn where the code did."""
+    now = identity(cfg)
+    saved = saved or {}
+    if saved.get("map") != now["map"]:
+        raise ConfigError(
+            f"env.map={cfg.env.map}: the map differs from the one {path} was trained on (edited in place?); "
+            "use a new run dir"
+        )
+    if saved.get("code") != now["code"]:
+        print(
+            f"warning: {path} was written by other dqn_patrol code (the package's sources changed since); "
+            "its numbers may not be this code's",
+            file=sys.stderr,
+        )
+
+
 def read_checkpoint(path: Path, cfg: Config, run_dir: Path) -> dict[str, Any]:
     """A checkpoint of this version written for ``cfg``, or a one-line error naming what is wrong."""
     state = load_checkpoint(path)
@@ -140,6 +169,7 @@ def read_checkpoint(path: Path, cfg: Config, run_dir: Path) -> dict[str, Any]:
         raise ConfigError(f"{mismatch}: {run_dir} holds a run with another config; use a new run dir")
     if not isinstance(state.get("seeds"), dict):
         raise CheckpointError(f"checkpoint {path} does not hold a complete training state (no seeds)")
+    check_identity(state.get("identity"), cfg, path)
     return state
 
 
@@ -268,6 +298,7 @@ class Training:
         state = {
             "format": CHECKPOINT_FORMAT,
             "config": config_dict(self.cfg),
+            "identity": identity(self.cfg),
             "finished": False,
             "env_steps": self.env_steps,
             "seeds": {str(s.cfg.seed): self.seed_state(j, s, finished=False) for j, s in enumerate(self.active)},
@@ -460,6 +491,7 @@ class Training:
             state = {
                 "format": CHECKPOINT_FORMAT,
                 "config": config_dict(seed.cfg),
+                "identity": identity(seed.cfg),
                 "finished": True,
                 "metrics": result,
                 "seeds": {str(seed.cfg.seed): self.seed_state(j, seed, finished=True)},
