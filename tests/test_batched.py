@@ -13,6 +13,7 @@ from dqn_patrol.config import ALGOS, compose_config
 from dqn_patrol.evaluate import evaluate
 from dqn_patrol.run.checkpoint import CheckpointError, load_checkpoint
 from dqn_patrol.train import CHECKPOINT_FORMAT, Training, TrainingError, train
+from tests.test_reliability import raw_points
 
 TINY = ["train.max_env_steps=700", "train.stop_on_loop=false", "train.progress=false", "train.log_every=50"]
 TIMES = ("operation_time_s", "first_greedy_loop_time_s")  # wall seconds: the only keys a batch may change
@@ -187,6 +188,8 @@ def test_a_run_resumes_exactly_from_its_checkpoint(tmp_path, k, extra, kill_at):
         d = f"seed{m['seed']}" if k > 1 else ""
         ours, theirs = (np.load(tmp_path / name / d / "losses.npy") for name in ("run", "ref"))
         np.testing.assert_array_equal(ours, theirs)
+        points = raw_points(tmp_path / "run" / d)  # the raw event files: each point once, as in the reference
+        assert sorted(points) == sorted(raw_points(tmp_path / "ref" / d)) and len(points) == len(set(points))
     if k > 1:
         assert not (tmp_path / "run" / "checkpoint.pt").exists()  # every seed is in its own dir
     if k > 1 and 300 * (kill_at - 1) > stops[0]:

@@ -114,6 +114,18 @@ def tb_steps(run: Path) -> list[int]:
     return [e.step for e in acc.Scalars("train/loss")]
 
 
+def raw_points(run: Path) -> list[tuple[str, int]]:
+    """Every (tag, step) in the raw event files, as any reader (not only TensorBoard) sees them."""
+    from tensorboard.backend.event_processing.event_file_loader import EventFileLoader
+
+    return [
+        (v.tag, e.step)
+        for f in sorted((run / "tb").glob("events.out.tfevents.*"))
+        for e in EventFileLoader(str(f)).Load()
+        for v in e.summary.value
+    ]
+
+
 def test_sigkill_at_any_moment_then_resume_gives_the_same_run(tmp_path):
     ref = tmp_path / "ref"
     assert train_cli(*COMMON, f"hydra.run.dir={ref}").returncode == 0
@@ -143,6 +155,8 @@ def test_sigkill_at_any_moment_then_resume_gives_the_same_run(tmp_path):
     np.testing.assert_array_equal(l_run, l_ref)
     steps = tb_steps(run)
     assert steps == tb_steps(ref) and len(steps) == len(set(steps))
+    points = raw_points(run)
+    assert sorted(points) == sorted(raw_points(ref)) and len(points) == len(set(points))  # raw files too
 
 
 def test_finished_run_is_not_retrained(tmp_path):

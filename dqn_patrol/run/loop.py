@@ -36,7 +36,16 @@ from dqn_patrol.dqn.replay import ReplayMemory
 from dqn_patrol.env import PatrolRingEnv
 from dqn_patrol.patrol import greedy_patrol
 from dqn_patrol.run.checkpoint import CheckpointError, load_checkpoint, run_dir_lock, save_checkpoint
-from dqn_patrol.run.record import LOSSES, METRICS, Progress, log_learn, metrics, results_match, write_results
+from dqn_patrol.run.record import (
+    LOSSES,
+    METRICS,
+    Progress,
+    compact_events,
+    log_learn,
+    metrics,
+    results_match,
+    write_results,
+)
 from dqn_patrol.schedule import mu_at, per_beta
 from dqn_patrol.vector_env import PatrolRingVectorEnv, SingleEnvRows, env_rows
 
@@ -325,7 +334,7 @@ class Training:
             purge: int | None = None
             if seed.cfg.seed in restored:
                 self._restore(row, seed, restored[seed.cfg.seed])
-                purge = self.learner.learn_steps + 1  # hide what a killed run logged after its last checkpoint
+                purge = self.learner.learn_steps + 1  # drop what a killed run logged after its last checkpoint
             elif tb.exists() and any(tb.iterdir()):
                 print(
                     f"{seed.run_dir}: an earlier run left no checkpoint; starting again from scratch "
@@ -333,7 +342,9 @@ class Training:
                     file=sys.stderr,
                 )
                 purge = 0
-            seed.writer = SummaryWriter(str(tb), purge_step=purge)
+            if purge is not None:
+                compact_events(tb, purge)
+            seed.writer = SummaryWriter(str(tb))
         if restored:
             print(f"resuming {self.run_dir} at env step {self.env_steps}", file=sys.stderr)
         bar = self._progress_bar()

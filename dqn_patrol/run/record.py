@@ -111,6 +111,35 @@ def metrics(cfg: Config, p: Progress, learn_steps: int, final: PatrolResult, obs
     }
 
 
+def compact_events(tb_dir: Path, before_step: int) -> None:
+    """Rewrite ``tb_dir``'s event files keeping the scalars logged before ``before_step`` only, once each.
+
+    A run resumed from a checkpoint logs again what its killed predecessor logged after that checkpoint;
+    TensorBoard's own purge hides those points only when TensorBoard reads the files, so other readers would see
+    each step twice. The kept points go into a new file before the old ones are removed, and points are kept
+    once per (tag, step): a kill in between leaves duplicates that the next compaction removes.
+    """
+    from tensorboard.backend.event_processing.event_file_loader import EventFileLoader
+    from torch.utils.tensorboard import SummaryWriter
+
+    files = sorted(tb_dir.glob("events.out.tfevents.*"))
+    if not files:
+        return
+    kept: dict[tuple[str, int], tuple[float, float]] = {}
+    for path in files:
+        for event in EventFileLoader(str(path)).Load():
+            for v in event.summary.value:
+                if event.step < before_step:
+                    value = v.tensor.float_val[0] if v.HasField("tensor") else v.simple_value
+                    kept[(v.tag, event.step)] = (float(value), event.wall_time)
+    writer = SummaryWriter(str(tb_dir), filename_suffix=".compacted")
+    for (tag, step), (value, wall_time) in sorted(kept.items(), key=lambda item: (item[0][1], item[0][0])):
+        writer.add_scalar(tag, value, step, walltime=wall_time)
+    writer.close()
+    for path in files:
+        path.unlink()
+
+
 def results_match(run_dir: Path, losses: list[float], result: dict[str, Any]) -> bool:
     """Whether ``run_dir``'s ``metrics.json`` and ``losses.npy`` hold exactly ``result`` and ``losses``."""
     try:
