@@ -35,8 +35,10 @@ def main(dcfg: DictConfig) -> None:
         cfg: Config = OmegaConf.to_object(dcfg)  # type: ignore[assignment]
         run_dir = Path(HydraConfig.get().runtime.output_dir)
         runs = train(cfg, run_dir)  # K = train.num_seeds > 1: one run dir per seed, run_dir/seed{s}
-    except USER_ERRORS as err:
-        print(f"error: {err}", file=sys.stderr)
+    except (*USER_ERRORS, OSError) as err:
+        # An OSError here is the machine's (a full disk, a read-only dir): name the file, keep what was written.
+        message = f"{err.filename}: {err.strerror}" if isinstance(err, OSError) and err.filename else str(err)
+        print(f"error: {message}", file=sys.stderr)
         if HydraConfig.get().mode == RunMode.MULTIRUN:
             raise  # Hydra marks this job failed and runs the others; SystemExit would end the whole sweep
         sys.exit(2)

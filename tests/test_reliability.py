@@ -387,3 +387,13 @@ def test_a_map_edited_in_place_is_not_resumed_and_a_code_change_is_said(tmp_path
     assert again.returncode == 0 and "warning:" in again.stderr and "other dqn_patrol code" in again.stderr
     path.write_text(path.read_text().replace("#.", "##", 1))  # the same path, another map
     assert_one_line_error(train_cli(*args), "env.map", "differs from the one")
+
+
+def test_a_failing_disk_gets_one_line_naming_the_file(tmp_path):
+    """A write that fails (here: the run dir's files cannot be created, as on a full or read-only disk)."""
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "losses.npy").mkdir()  # a directory where the loss curve must go: its write fails at the end
+    proc = train_cli("train.max_env_steps=300", "train.progress=false", f"hydra.run.dir={run}")
+    assert_one_line_error(proc, "losses.npy")
+    assert not any(p.name.endswith(".tmp") for p in run.iterdir())  # the failed write left no temp file
