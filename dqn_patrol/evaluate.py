@@ -27,7 +27,8 @@ from dqn_patrol.run.checkpoint import CheckpointError, load_checkpoint
 
 def load_policy(path: Path, device: str = "cpu") -> tuple[Config, PatrolRingEnv, Callable[[np.ndarray], int]]:
     """The config, a fresh env and the greedy policy of a run directory or checkpoint file."""
-    from dqn_patrol.run.loop import CHECKPOINT, make_env, make_network
+    from dqn_patrol.run.loop import make_env, make_network
+    from dqn_patrol.run.resume import CHECKPOINT
 
     ckpt = path / CHECKPOINT if path.is_dir() else path
     seed_dirs = sorted(p.name for p in path.glob("seed*") if (p / CHECKPOINT).is_file()) if path.is_dir() else []

@@ -17,7 +17,9 @@ from omegaconf import DictConfig, OmegaConf
 from dqn_patrol.config import Config, ConfigError, compose_config, describe_config_error, register_configs, validate
 from dqn_patrol.maps import MapError
 from dqn_patrol.run.checkpoint import CheckpointError, RunDirBusy
-from dqn_patrol.run.loop import CHECKPOINT, CHECKPOINT_FORMAT, Training, TrainingError, check_memory, make_env, train
+from dqn_patrol.run.loop import Training, TrainingError, make_env, train
+from dqn_patrol.run.memory import check_memory
+from dqn_patrol.run.resume import CHECKPOINT, CHECKPOINT_FORMAT
 
 __all__ = ["CHECKPOINT", "CHECKPOINT_FORMAT", "Training", "TrainingError", "main", "make_env", "train"]
 

@@ -18,7 +18,6 @@ Times. While n seeds train, each is charged 1/n of every wall second; its ``oper
 from __future__ import annotations
 
 import dataclasses
-import hashlib
 import sys
 import time
 from dataclasses import asdict, dataclass, field
@@ -27,15 +26,15 @@ from typing import Any
 
 import numpy as np
 import torch
-from omegaconf import OmegaConf
 
-from dqn_patrol.config import Config, ConfigError, validate
+from dqn_patrol.config import Config, validate
 from dqn_patrol.dqn.learner import flush_denormals, make_learner
 from dqn_patrol.dqn.network import QNetwork
 from dqn_patrol.dqn.replay import ReplayMemory
 from dqn_patrol.env import PatrolRingEnv
 from dqn_patrol.patrol import greedy_patrol
-from dqn_patrol.run.checkpoint import CheckpointError, load_checkpoint, run_dir_lock, save_checkpoint
+from dqn_patrol.run.checkpoint import CheckpointError, run_dir_lock, save_checkpoint
+from dqn_patrol.run.memory import check_memory
 from dqn_patrol.run.record import (
     LOSSES,
     METRICS,
@@ -46,13 +45,10 @@ from dqn_patrol.run.record import (
     results_match,
     write_results,
 )
+from dqn_patrol.run.resume import CHECKPOINT, CHECKPOINT_FORMAT, config_dict, identity, read_checkpoint
 from dqn_patrol.schedule import mu_at, per_beta
 from dqn_patrol.vector_env import PatrolRingVectorEnv, SingleEnvRows, env_rows
 
-CHECKPOINT = "checkpoint.pt"
-# 3: one loop for K seeds; a checkpoint holds {seed: state}, the replay rows with their flags and priorities.
-CHECKPOINT_FORMAT = 3
-RESUME_FREE_KEYS = ("train.progress",)  # changes how a run is shown, not what it computes (device does: the learner)
 DIVERGED = "loss_not_finite"  # a stop that writes no results and fails the run at its end
 
 
@@ -80,106 +76,10 @@ def make_network(cfg: Config, env: PatrolRingEnv) -> QNetwork:
     return QNetwork(env.obs_dim, env.n_actions, a.hidden, a.dueling)
 
 
-def memory_needed(cfg: Config, obs_dim: int, n_actions: int) -> int:
-    """Bytes a run of ``cfg`` allocates up front: the K replay memories and the K agents' flat buffers."""
-    from dqn_patrol.dqn.network import layer_shapes
-    from dqn_patrol.dqn.replay import row_width
-
-    a, k = cfg.agent, cfg.train.num_seeds
-    replay = k * a.memory_size * (4 * row_width(obs_dim) + (8 if a.prioritized else 0))
-    params = sum(i * o + o for i, o in layer_shapes(obs_dim, a.hidden, n_actions, a.dueling))
-    buffers = 4 + {"sgd": 0, "rmsprop": 2, "adam": 2}[a.optimizer]  # weights, target, grads, a torch net, state
-    widest = max([obs_dim, *a.hidden, n_actions])
-    activations = 4 * k * a.batch_size * widest * 4 * (len(a.hidden) + 2)  # forward and backward of a minibatch
-    return replay + 4 * k * params * buffers + activations
-
-
-def check_memory(cfg: Config, obs_dim: int, n_actions: int) -> None:
-    """Refuse a run that cannot fit in this machine's available memory, before anything is allocated."""
-    try:
-        with open("/proc/meminfo") as fh:
-            info = dict(line.split(":", 1) for line in fh)
-        available = int(info["MemAvailable"].split()[0]) * 1024
-    except (OSError, KeyError, ValueError):
-        return  # not Linux: nothing to compare with
-    need = memory_needed(cfg, obs_dim, n_actions)
-    if need > available:
-        a = cfg.agent
-        raise ConfigError(
-            f"agent.memory_size={a.memory_size}, agent.hidden={list(a.hidden)}, train.num_seeds="
-            f"{cfg.train.num_seeds}: needs {need / 2**30:.1f} GiB, {available / 2**30:.1f} GiB available; "
-            "make them smaller"
-        )
-
-
 def seeded_generators(seed: int) -> tuple[np.random.Generator, np.random.Generator]:
     """One independent stream per component (replay sampling, exploration), all from the one seed."""
     replay_seq, explore_seq = np.random.SeedSequence(seed).spawn(2)
     return np.random.default_rng(replay_seq), np.random.default_rng(explore_seq)
-
-
-def config_dict(cfg: Config) -> dict[str, Any]:
-    return OmegaConf.to_container(OmegaConf.structured(cfg), resolve=True)  # type: ignore[return-value]
-
-
-def _flat(d: dict[str, Any], prefix: str = "") -> dict[str, Any]:
-    out: dict[str, Any] = {}
-    for k, v in d.items():
-        out.update(_flat(v, f"{prefix}{k}.") if isinstance(v, dict) else {f"{prefix}{k}": v})
-    return out
-
-
-def config_mismatch(saved: dict[str, Any], current: dict[str, Any]) -> str | None:
-    a, b = _flat(saved), _flat(current)
-    for key in sorted(set(a) | set(b)):
-        if key not in RESUME_FREE_KEYS and a.get(key) != b.get(key):
-            return f"{key}={b.get(key)} (the checkpoint has {a.get(key)})"
-    return None
-
-
-def identity(cfg: Config) -> dict[str, str]:
-    """What defines a run beyond its config values: the map file's contents and the code's (SHA-256 each)."""
-    package = Path(__file__).resolve().parent.parent
-    code = hashlib.sha256()
-    for source in sorted(package.rglob("*.py")):
-        code.update(source.relative_to(package).as_posix().encode() + b"\0" + source.read_bytes())
-    map_path = Path(cfg.env.map)
-    map_digest = hashlib.sha256(map_path.read_bytes()).hexdigest() if map_path.is_file() else cfg.env.map
-    return {"map": map_digest, "code": code.hexdigest()}
-
-
-def check_identity(saved: dict[str, str] | None, cfg: Config, path: Path) -> None:
-    """Refuse a run dir whose map file changed since it was written; warn where the code did."""
-    now = identity(cfg)
-    saved = saved or {}
-    if saved.get("map") != now["map"]:
-        raise ConfigError(
-            f"env.map={cfg.env.map}: the map differs from the one {path} was trained on (edited in place?); "
-            "use a new run dir"
-        )
-    if saved.get("code") != now["code"]:
-        print(
-            f"warning: {path} was written by other dqn_patrol code (the package's sources changed since); "
-            "its numbers may not be this code's",
-            file=sys.stderr,
-        )
-
-
-def read_checkpoint(path: Path, cfg: Config, run_dir: Path) -> dict[str, Any]:
-    """A checkpoint of this version written for ``cfg``, or a one-line error naming what is wrong."""
-    state = load_checkpoint(path)
-    if state.get("format") != CHECKPOINT_FORMAT:
-        raise CheckpointError(
-            f"checkpoint {path} has format {state.get('format')}, expected {CHECKPOINT_FORMAT}: it was written "
-            "by another version of dqn_patrol; delete its run dir (or use a new one) to train again"
-        )
-    mismatch = config_mismatch(state.get("config", {}), config_dict(cfg))
-    if mismatch:
-        raise ConfigError(f"{mismatch}: {run_dir} holds a run with another config; use a new run dir")
-    if not isinstance(state.get("seeds"), dict):
-        raise CheckpointError(f"checkpoint {path} does not hold a complete training state (no seeds)")
-    check_identity(state.get("identity"), cfg, path)
-    return state
 
 
 @dataclass

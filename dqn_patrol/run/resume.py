@@ -1,0 +1,82 @@
+"""Which run a run dir holds: its checkpoint's format, config and identity, checked before it is resumed."""
+
+from __future__ import annotations
+
+import hashlib
+import sys
+from pathlib import Path
+from typing import Any
+
+from omegaconf import OmegaConf
+
+from dqn_patrol.config import Config, ConfigError
+from dqn_patrol.run.checkpoint import CheckpointError, load_checkpoint
+
+CHECKPOINT = "checkpoint.pt"
+# 3: one loop for K seeds; a checkpoint holds {seed: state}, the replay rows with their flags and priorities.
+CHECKPOINT_FORMAT = 3
+RESUME_FREE_KEYS = ("train.progress",)  # changes how a run is shown, not what it computes (device does: the learner)
+
+
+def config_dict(cfg: Config) -> dict[str, Any]:
+    return OmegaConf.to_container(OmegaConf.structured(cfg), resolve=True)  # type: ignore[return-value]
+
+
+def _flat(d: dict[str, Any], prefix: str = "") -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for k, v in d.items():
+        out.update(_flat(v, f"{prefix}{k}.") if isinstance(v, dict) else {f"{prefix}{k}": v})
+    return out
+
+
+def config_mismatch(saved: dict[str, Any], current: dict[str, Any]) -> str | None:
+    a, b = _flat(saved), _flat(current)
+    for key in sorted(set(a) | set(b)):
+        if key not in RESUME_FREE_KEYS and a.get(key) != b.get(key):
+            return f"{key}={b.get(key)} (the checkpoint has {a.get(key)})"
+    return None
+
+
+def identity(cfg: Config) -> dict[str, str]:
+    """What defines a run beyond its config values: the map file's contents and the code's (SHA-256 each)."""
+    package = Path(__file__).resolve().parent.parent
+    code = hashlib.sha256()
+    for source in sorted(package.rglob("*.py")):
+        code.update(source.relative_to(package).as_posix().encode() + b"\0" + source.read_bytes())
+    map_path = Path(cfg.env.map)
+    map_digest = hashlib.sha256(map_path.read_bytes()).hexdigest() if map_path.is_file() else cfg.env.map
+    return {"map": map_digest, "code": code.hexdigest()}
+
+
+def check_identity(saved: dict[str, str] | None, cfg: Config, path: Path) -> None:
+    """Refuse a run dir whose map file changed since it was written; warn where the code did."""
+    now = identity(cfg)
+    saved = saved or {}
+    if saved.get("map") != now["map"]:
+        raise ConfigError(
+            f"env.map={cfg.env.map}: the map differs from the one {path} was trained on (edited in place?); "
+            "use a new run dir"
+        )
+    if saved.get("code") != now["code"]:
+        print(
+            f"warning: {path} was written by other dqn_patrol code (the package's sources changed since); "
+            "its numbers may not be this code's",
+            file=sys.stderr,
+        )
+
+
+def read_checkpoint(path: Path, cfg: Config, run_dir: Path) -> dict[str, Any]:
+    """A checkpoint of this version written for ``cfg``, or a one-line error naming what is wrong."""
+    state = load_checkpoint(path)
+    if state.get("format") != CHECKPOINT_FORMAT:
+        raise CheckpointError(
+            f"checkpoint {path} has format {state.get('format')}, expected {CHECKPOINT_FORMAT}: it was written "
+            "by another version of dqn_patrol; delete its run dir (or use a new one) to train again"
+        )
+    mismatch = config_mismatch(state.get("config", {}), config_dict(cfg))
+    if mismatch:
+        raise ConfigError(f"{mismatch}: {run_dir} holds a run with another config; use a new run dir")
+    if not isinstance(state.get("seeds"), dict):
+        raise CheckpointError(f"checkpoint {path} does not hold a complete training state (no seeds)")
+    check_identity(state.get("identity"), cfg, path)
+    return state
