@@ -7,7 +7,7 @@ SEEDS    ?= 10
 LAUNCHER ?= joblib
 BATCHED  ?= 1
 
-.PHONY: install train test lint tensorboard table2 extensions bench clean
+.PHONY: install train test lint tensorboard table2 extensions faults bench clean
 
 install: $(STAMP)
 
@@ -49,6 +49,11 @@ extensions: install
 		train.num_seeds=$(EXT_SEEDS) train.max_env_steps=60000 train.progress=false hydra/launcher=joblib \
 		'hydra.sweep.dir=$(EXT_SWEEP)' 'hydra.sweep.subdir=$${algo}'; \
 	status=$$?; $(PY) -m dqn_patrol.analysis.extensions $(EXT_SWEEP) --out $(EXT_OUT) && exit $$status
+
+# 200 runs with faults injected (SIGKILL, a corrupted checkpoint, a full disk), rerun until complete:
+# experiments/faults.txt. The full-disk fault needs root (a tmpfs mount); without it those jobs are killed instead.
+faults: install
+	$(PY) -m experiments.faults | tee experiments/faults.txt
 
 # Speed against Stable-Baselines3 (a bench-only dependency), env ceiling, profile: experiments/bench/results.md.
 bench: install

@@ -397,3 +397,17 @@ def test_a_failing_disk_gets_one_line_naming_the_file(tmp_path):
     proc = train_cli("train.max_env_steps=300", "train.progress=false", f"hydra.run.dir={run}")
     assert_one_line_error(proc, "losses.npy")
     assert not any(p.name.endswith(".tmp") for p in run.iterdir())  # the failed write left no temp file
+
+
+def test_the_fault_sweep_loses_no_run(tmp_path):
+    """experiments.faults at a small size: every fault kind, then every run complete and every killed job exact."""
+    proc = subprocess.run(
+        [PYTHON, "-m", "experiments.faults", "--jobs", "4", "--seeds", "2", "--steps", "800", "--every", "1"],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert "runs complete: 8; lost: 0" in proc.stdout
+    assert "sigkill+corrupt 1" in proc.stdout and "refused a corrupt checkpoint in one line 1" in proc.stdout
