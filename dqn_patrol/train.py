@@ -16,7 +16,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from dqn_patrol.config import Config, ConfigError, compose_config, describe_config_error, register_configs, validate
 from dqn_patrol.maps import MapError
-from dqn_patrol.run.checkpoint import CheckpointError, RunDirBusy
+from dqn_patrol.run.checkpoint import CheckpointError, RunDirBusy, run_dir_busy
 from dqn_patrol.run.loop import Training, TrainingError, make_env, train
 from dqn_patrol.run.memory import check_memory
 from dqn_patrol.run.resume import CHECKPOINT, CHECKPOINT_FORMAT
@@ -69,6 +69,10 @@ def precheck(argv: list[str]) -> None:
                 f"key=value; `python -m dqn_patrol.train --cfg job` lists them)",
                 file=sys.stderr,
             )
+            sys.exit(2)
+    for arg in argv:  # Hydra writes .hydra/ into the run dir before the run starts: refuse a busy one first
+        if arg.startswith("hydra.run.dir=") and run_dir_busy(Path(arg.split("=", 1)[1])):
+            print(f"error: {RunDirBusy.message(Path(arg.split('=', 1)[1]))}", file=sys.stderr)
             sys.exit(2)
     if any(arg.startswith("-") for arg in argv):
         return

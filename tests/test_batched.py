@@ -112,6 +112,8 @@ def test_a_diverging_agent_fails_alone(tmp_path):
     with pytest.raises(TrainingError, match=r"seed 0: loss became (nan|inf) at learning step 1 "):
         trainer.run()
     assert not (tmp_path / "seed0" / "metrics.json").exists()
+    failed = json.loads((tmp_path / "seed0" / "failed.json").read_text())  # the reason, for the aggregation
+    assert failed["seed"] == 0 and failed["reason"].startswith("diverged: loss became")
     assert json.loads((tmp_path / "seed1" / "metrics.json").read_text())["env_steps"] == 700
 
 

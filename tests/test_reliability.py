@@ -304,17 +304,20 @@ def test_loading_a_run_dir_never_executes_code_from_it(tmp_path):
 
 
 def test_a_second_writer_of_a_run_dir_is_refused(tmp_path):
-    """While another process holds the run dir, a run on it is refused in one line and writes nothing."""
-    import fcntl
-
-    run = tmp_path / "run"
-    run.mkdir()
-    with open(run / ".lock", "a") as fh:
-        fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)  # as a training process holds it
-        proc = train_cli("train.max_env_steps=300", "train.progress=false", f"hydra.run.dir={run}")
-        assert_one_line_error(proc, str(run), "another process")
-    assert not (run / "checkpoint.pt").exists() and not (run / "metrics.json").exists()
-    assert train_cli("train.max_env_steps=300", "train.progress=false", f"hydra.run.dir={run}").returncode == 0
+    """While a run trains in a dir, a second run on it is refused in one line; the first finishes untouched."""
+    run, ref = tmp_path / "run", tmp_path / "ref"
+    args = ["train.max_env_steps=20000", "train.stop_on_loop=false", "train.progress=false"]
+    first = subprocess.Popen([PYTHON, "-m", "dqn_patrol.train", *args, f"hydra.run.dir={run}"], cwd=ROOT)
+    deadline = time.time() + 120
+    while not (run / "tb").exists() and time.time() < deadline:  # the first one is training
+        time.sleep(0.05)
+    hydra_config = (run / ".hydra" / "config.yaml").read_text()
+    second = train_cli(*args[:1], "agent.lr=0.02", "train.progress=false", f"hydra.run.dir={run}")
+    assert_one_line_error(second, str(run), "another process")
+    assert first.wait(timeout=300) == 0
+    assert (run / ".hydra" / "config.yaml").read_text() == hydra_config  # the second wrote nothing there
+    assert train_cli(*args, f"hydra.run.dir={ref}").returncode == 0
+    assert comparable(run)[0] == comparable(ref)[0]
 
 
 def test_a_failed_write_leaves_no_temp_file(tmp_path):

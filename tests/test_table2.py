@@ -265,8 +265,11 @@ def test_every_seed_of_a_batched_job_is_a_run_or_a_listed_failure(tmp_path: Path
             m = {"variant": variant, "seed": s, **run_metrics(1.0, 300, True)}
             (job / f"seed{s}" / "metrics.json").write_text(json.dumps(m))
             np.save(job / f"seed{s}" / "losses.npy", step_curve(200, 300))
+    (sweep / "dqn/seed0/0/seed2").mkdir()  # seed 2 diverged: the loop wrote why
+    (sweep / "dqn/seed0/0/seed2/failed.json").write_text(json.dumps({"reason": "diverged: loss became nan at 7"}))
     jobs = load_sweep(sweep)
     assert len(jobs) == 8
     failed = sorted((j.variant, j.seed, j.reason) for j in jobs if j.metrics is None)
     assert [(v, s) for v, s, _ in failed] == [("dqn", 2), ("mu05", 0), ("mu05", 1), ("mu05", 2), ("mu05", 3)]
-    assert "seed 2 of a batch of 4" in failed[0][2]
+    assert failed[0][2] == "diverged: loss became nan at 7"
+    assert all("of a batch of 4 (diverged or killed)" in why for _, _, why in failed[1:])

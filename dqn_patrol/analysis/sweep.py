@@ -124,9 +124,11 @@ def load_sweep(sweep: Path) -> list[Job]:
             if run_dir in found:
                 continue
             why = f"no {METRICS_FILE}"
-            if (hdir / "checkpoint.pt").exists():
+            with contextlib.suppress(OSError, ValueError, KeyError, TypeError):
+                why = str(json.loads((run_dir / "failed.json").read_text())["reason"])  # e.g. diverged at step N
+            if why.startswith("no ") and (hdir / "checkpoint.pt").exists():
                 why += " (a checkpoint.pt: killed or still running)"
-            elif run_dir != hdir:
+            elif why.startswith("no ") and run_dir != hdir:
                 why += f" for seed {seed} of a batch of {len(_expected_runs(hdir, config))} (diverged or killed)"
             failed = _failed(run_dir, overrides, config, why)
             failed.seed = seed if seed is not None else failed.seed

@@ -47,6 +47,24 @@ def _atomic_write(path: Path, write: Any) -> None:
 class RunDirBusy(RuntimeError):
     """Another process is writing this run directory."""
 
+    @staticmethod
+    def message(run_dir: Path) -> str:
+        return f"{run_dir} is being written by another process; wait for it or use another hydra.run.dir"
+
+
+def run_dir_busy(run_dir: Path) -> bool:
+    """Whether another process holds ``run_dir``'s lock now (checked without taking it for long)."""
+    lock = run_dir / ".lock"
+    if not lock.exists():
+        return False
+    with open(lock, "a") as fh:
+        try:
+            fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            return True
+        fcntl.flock(fh, fcntl.LOCK_UN)
+    return False
+
 
 @contextmanager
 def run_dir_lock(run_dir: Path) -> Iterator[None]:
@@ -56,9 +74,7 @@ def run_dir_lock(run_dir: Path) -> Iterator[None]:
         try:
             fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
-            raise RunDirBusy(
-                f"{run_dir} is being written by another process; wait for it or use another hydra.run.dir"
-            ) from None
+            raise RunDirBusy(RunDirBusy.message(run_dir)) from None
         yield
 
 

@@ -33,7 +33,7 @@ from dqn_patrol.dqn.network import QNetwork
 from dqn_patrol.dqn.replay import ReplayMemory
 from dqn_patrol.env import PatrolRingEnv
 from dqn_patrol.patrol import greedy_patrol
-from dqn_patrol.run.checkpoint import CheckpointError, run_dir_lock, save_checkpoint
+from dqn_patrol.run.checkpoint import CheckpointError, run_dir_lock, save_checkpoint, write_json
 from dqn_patrol.run.memory import check_memory
 from dqn_patrol.run.record import (
     LOSSES,
@@ -50,6 +50,7 @@ from dqn_patrol.schedule import mu_at, per_beta
 from dqn_patrol.vector_env import PatrolRingVectorEnv, SingleEnvRows, env_rows
 
 DIVERGED = "loss_not_finite"  # a stop that writes no results and fails the run at its end
+FAILED = "failed.json"  # a diverged seed's reason, for the sweep's aggregation
 
 
 class TrainingError(RuntimeError):
@@ -390,7 +391,10 @@ class Training:
             p = seed.progress
             if reason == DIVERGED:
                 who = "" if len(self.seeds) == 1 else f"seed {seed.cfg.seed}: "
-                self.failures.append(f"{who}loss became {p.losses[-1]} at learning step {self.learner.learn_steps}")
+                why = f"loss became {p.losses[-1]} at learning step {self.learner.learn_steps}"
+                self.failures.append(who + why)
+                seed.run_dir.mkdir(parents=True, exist_ok=True)
+                write_json(seed.run_dir / FAILED, {"reason": f"diverged: {why}", "seed": seed.cfg.seed})
                 seed.writer.close()
                 continue
             p.stop_reason, p.elapsed_s = reason, seed.charged
@@ -409,6 +413,7 @@ class Training:
             }
             save_checkpoint(seed.run_dir / CHECKPOINT, state)
             write_results(seed.run_dir, p.losses, result)
+            (seed.run_dir / FAILED).unlink(missing_ok=True)  # an earlier attempt's divergence, now trained again
             seed.writer.close()
             self.results[seed.cfg.seed] = result
         keep = [j for j in range(len(self.active)) if j not in stops]
