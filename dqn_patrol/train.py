@@ -62,7 +62,7 @@ def precheck(argv: list[str]) -> None:
     map file) into one line on stderr and exit status 2. Multiruns and Hydra's own flags go to Hydra as they are.
     """
     for arg in argv:  # every key exists in the schema: adding (+) or deleting (~) one is a typo or a silent no-op
-        if arg[:1] in "+~" and not arg.lstrip("+~").startswith(("hydra.", "hydra/")):
+        if arg[:1] in ("+", "~") and not arg.lstrip("+~").startswith(("hydra.", "hydra/")):
             key = arg.lstrip("+~").split("=", 1)[0]
             print(
                 f"error: {arg}: config keys cannot be added or deleted here ({key!r}: set an existing key with "
