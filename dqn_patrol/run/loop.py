@@ -121,6 +121,8 @@ class Training:
             seed_dir = run_dir if k == 1 else run_dir / f"seed{s}"
             self.seeds.append(Seed(scfg, column, seed_dir, env, eval_env, explore_rng))
         self.obs_dim, self.n_actions = self.seeds[0].env.obs_dim, self.seeds[0].env.n_actions
+        # What the run is trained on (the map file's contents, the code), read once: every checkpoint records this.
+        self.identity = identity(cfg)
         self.replay = ReplayMemory(k, cfg.agent, self.obs_dim, replay_rngs)  # D with capacity N, per seed
         self.learner = make_learner(nets, cfg.agent, cfg.device)
         self.active: list[Seed] = []  # the seeds training, in learner / env row order
@@ -208,7 +210,7 @@ class Training:
         state = {
             "format": CHECKPOINT_FORMAT,
             "config": config_dict(self.cfg),
-            "identity": identity(self.cfg),
+            "identity": self.identity,
             "finished": False,
             "env_steps": self.env_steps,
             "seeds": {str(s.cfg.seed): self.seed_state(j, s, finished=False) for j, s in enumerate(self.active)},
@@ -406,7 +408,7 @@ class Training:
             state = {
                 "format": CHECKPOINT_FORMAT,
                 "config": config_dict(seed.cfg),
-                "identity": identity(seed.cfg),
+                "identity": self.identity,
                 "finished": True,
                 "metrics": result,
                 "seeds": {str(seed.cfg.seed): self.seed_state(j, seed, finished=True)},

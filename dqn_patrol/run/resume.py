@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import sys
 from pathlib import Path
@@ -37,15 +38,21 @@ def config_mismatch(saved: dict[str, Any], current: dict[str, Any]) -> str | Non
     return None
 
 
-def identity(cfg: Config) -> dict[str, str]:
-    """What defines a run beyond its config values: the map file's contents and the code's (SHA-256 each)."""
+@functools.cache
+def code_digest() -> str:
+    """SHA-256 of the package's sources, as this process imported them (computed once)."""
     package = Path(__file__).resolve().parent.parent
     code = hashlib.sha256()
     for source in sorted(package.rglob("*.py")):
         code.update(source.relative_to(package).as_posix().encode() + b"\0" + source.read_bytes())
+    return code.hexdigest()
+
+
+def identity(cfg: Config) -> dict[str, str]:
+    """What defines a run beyond its config values: the map file's contents and the code's (SHA-256 each)."""
     map_path = Path(cfg.env.map)
     map_digest = hashlib.sha256(map_path.read_bytes()).hexdigest() if map_path.is_file() else cfg.env.map
-    return {"map": map_digest, "code": code.hexdigest()}
+    return {"map": map_digest, "code": code_digest()}
 
 
 def check_identity(saved: dict[str, str] | None, cfg: Config, path: Path) -> None:
