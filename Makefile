@@ -7,7 +7,7 @@ SEEDS    ?= 10
 LAUNCHER ?= joblib
 BATCHED  ?= 1
 
-.PHONY: install train test lint tensorboard table2 extensions faults bench clean
+.PHONY: install train test test-all lint tensorboard table2 extensions faults bench clean
 
 install: $(STAMP)
 
@@ -23,7 +23,11 @@ $(STAMP): pyproject.toml
 train: install
 	$(PY) -m dqn_patrol.train $(ARGS)
 
+# make test: every test but the long end-to-end ones (marked slow); make test-all: all of them (CI runs both).
 test: install
+	$(PY) -m pytest -m "not slow"
+
+test-all: install
 	$(PY) -m pytest
 
 lint: install

@@ -4,13 +4,20 @@ defaults:
   - base_config
   - variant: changeable
   - algo: dqn
+  - override hydra/job_logging: patrol
   - _self_
 
 hydra:
   run:
-    dir: outputs/${variant.name}/seed${seed}/${now:%Y-%m-%d_%H-%M-%S}
+    # A fixed dir per command (no timestamp), so the same command continues an interrupted run:
+    # outputs/<variant or constant mu>/<the other overrides, if any>/seed<seed>
+    dir: outputs/${patrol_name:${variant.name},${mu}}/${patrol_subdir:${hydra.job.override_dirname}}seed${seed}
   sweep:
     dir: multirun/${now:%Y-%m-%d_%H-%M-%S}
-    subdir: ${variant.name}/seed${seed}/${hydra.job.num}
+    subdir: ${patrol_name:${variant.name},${mu}}/${patrol_subdir:${hydra.job.override_dirname}}seed${seed}
   job:
     chdir: false
+    config:
+      override_dirname:
+        # named by the first and last parts of the dir; how a run is shown or saved does not change it
+        exclude_keys: [variant, mu, seed, train.progress, train.checkpoint_every, train.checkpoint_every_s]

@@ -7,16 +7,17 @@ uses (``memory_size``, ``replace_target_iter``, learning every 5 steps after 200
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from hydra.core.config_store import ConfigStore
-from omegaconf import II, MISSING
+from omegaconf import MISSING
 
 from dqn_patrol.dqn.losses import LOSSES
 from dqn_patrol.dqn.optim import OPTIMIZERS
-from dqn_patrol.env import OBSERVATIONS
+from dqn_patrol.env import MAX_OBSTACLES, OBSERVATIONS
 from dqn_patrol.maps import BUILTIN_MAPS
 
 VARIANTS = ("dqn", "mu05", "mu1e6", "changeable")
@@ -24,7 +25,6 @@ CONF_DIR = Path(__file__).resolve().parent.parent / "conf"
 # The presets of conf/algo/ (a new file is a new preset everywhere: the bench, the tests), plain DQN first.
 ALGOS = tuple(sorted((p.stem for p in (CONF_DIR / "algo").glob("*.yaml")), key=lambda name: (name != "dqn", name)))
 FLOAT32_MAX = 3.4028234663852886e38  # the learning step is float32: a larger value overflows at the first step
-MAX_OBSTACLES = 100  # corridor30's five-wide corridor is closed long before; placing more only searches longer
 
 
 class ConfigError(ValueError):
@@ -127,13 +127,13 @@ class TrainConfig:
     """Stop once the greedy policy patrols the whole loop; false runs the whole budget."""
     eval_every: int = 10
     """Episodes between greedy patrols that test for a completed loop."""
-    log_every: int = 200
-    """Learning steps between TensorBoard points, the means over them (default: one Target_net period).
-
-    Every step's loss is in losses.npy; TensorBoard's writer costs ~1-2 ms of the training loop per point
-    (make bench), which at 50 was ~10% of a run."""
+    log_every: int = 20
+    """Learning steps between TensorBoard points, the means over them (every step's loss is in losses.npy;
+    make bench states what a point costs)."""
     checkpoint_every: int | None = None
-    """Environment steps between resumable checkpoints; null = only at the end."""
+    """Environment steps between resumable checkpoints; null = none by env steps."""
+    checkpoint_every_s: float | None = 60.0
+    """Wall seconds between resumable checkpoints (SIGINT and SIGTERM save too); null = none by time."""
     progress: bool = True
     """Show a progress bar."""
     num_seeds: int = 1
@@ -145,8 +145,9 @@ class Config:
     algo: str = "dqn"
     """The preset of ``conf/algo/`` that set the agent's extensions (a label; the agent.* keys decide)."""
     variant: VariantConfig = field(default_factory=VariantConfig)
-    mu: float = II("variant.mu")
-    """The bonus of eq. (7); defaults to the variant's, ``mu=FLOAT`` overrides it."""
+    mu: float | None = None
+    """null: the variant's mu and its schedule. A number: a constant mu (the variant and its schedule are
+    replaced; mu=0.5 is Table 2's mu = 0.5 column). ``variant.mu=X`` keeps the variant's schedule."""
     seed: int = 0
     """Seeds the networks, the replay sampling and the exploration (each its own stream)."""
     device: str = "cpu"
@@ -156,8 +157,48 @@ class Config:
     train: TrainConfig = field(default_factory=TrainConfig)
 
 
+# A constant mu that is one of Table 2's columns takes that column's name.
+CONSTANT_VARIANTS = {0.0: "dqn", 0.5: "mu05", 1e-6: "mu1e6"}
+
+
+def constant_variant(mu: float) -> VariantConfig:
+    """The variant of a constant ``mu=X``: Table 2's column of that value, else ``mu<X>``."""
+    return VariantConfig(name=CONSTANT_VARIANTS.get(mu, f"mu{mu:g}"), mu=mu, mu_switch_step=None)
+
+
+def run_name(variant: str, mu: float | None) -> str:
+    """The name a run is filed under (its run dir's first part): the variant's, or the constant mu's."""
+    return variant if mu is None else constant_variant(float(mu)).name
+
+
+def settle(cfg: Config) -> Config:
+    """``cfg`` with a constant ``mu=X`` turned into its variant (``cfg.variant`` then says what mu does); idempotent."""
+    if cfg.mu is None or not _finite(cfg.mu):
+        return cfg  # the variant's mu and schedule; a mu that is not a number is named by validate
+    variant = constant_variant(float(cfg.mu))
+    return cfg if cfg.variant == variant else dataclasses.replace(cfg, variant=variant)
+
+
+def describe_mu(cfg: Config) -> str:
+    """What the run's bonus of eq. (7) does, in words."""
+    v = cfg.variant
+    if v.mu_switch_step is None:
+        return f"constant mu = {v.mu:g}"
+    return f"mu = {v.mu:g} until learning step {v.mu_switch_step}, then 0 (changeable mu)"
+
+
+def _subdir(override_dirname: str) -> str:
+    """The run dir's middle part: the overrides other than variant, mu and seed ("" for none), one dir level."""
+    return f"{override_dirname.replace('/', '_')}/" if override_dirname else ""
+
+
 def register_configs() -> None:
+    """The schema, and the resolvers that name run dirs (conf/config.yaml)."""
+    from omegaconf import OmegaConf
+
     ConfigStore.instance().store(name="base_config", node=Config)
+    OmegaConf.register_new_resolver("patrol_name", run_name, replace=True)
+    OmegaConf.register_new_resolver("patrol_subdir", _subdir, replace=True)
 
 
 def _check(ok: bool, key: str, value: object, allowed: str) -> None:
@@ -171,8 +212,12 @@ def _finite(x: float) -> bool:
 
 def validate(cfg: Config) -> None:
     """Raise :class:`ConfigError` for the first value out of range."""
-    _check(cfg.variant.name in VARIANTS, "variant", cfg.variant.name, f"allowed {', '.join(VARIANTS)}")
-    _check(_finite(cfg.mu) and 0.0 <= cfg.mu <= 1.0, "mu", cfg.mu, "must be a number in [0, 1] (eq. (7))")
+    name, mu = cfg.variant.name, cfg.mu
+    constant = mu is not None and _finite(mu) and name == constant_variant(float(mu)).name
+    _check(name in VARIANTS or constant, "variant", name, f"allowed {', '.join(VARIANTS)}")
+    _check(mu is None or (_finite(mu) and 0.0 <= mu <= 1.0), "mu", mu, "must be a number in [0, 1] (eq. (7))")
+    vmu = cfg.variant.mu
+    _check(_finite(vmu) and 0.0 <= vmu <= 1.0, "variant.mu", vmu, "must be a number in [0, 1] (eq. (7))")
     sw = cfg.variant.mu_switch_step
     _check(sw is None or sw >= 0, "variant.mu_switch_step", sw, "must be >= 0 or null")
     _check(cfg.device == "cpu" or cfg.device.startswith("cuda"), "device", cfg.device, "allowed cpu, cuda, cuda:N")
@@ -232,6 +277,8 @@ def validate(cfg: Config) -> None:
     _check(t.num_seeds == 1 or cfg.device == "cpu", "train.num_seeds", t.num_seeds, "K > 1 runs on device=cpu only")
     ce = t.checkpoint_every
     _check(ce is None or ce >= 1, "train.checkpoint_every", ce, "must be >= 1 or null")
+    cs = t.checkpoint_every_s
+    _check(cs is None or (_finite(cs) and cs > 0), "train.checkpoint_every_s", cs, "must be > 0 or null")
 
 
 def compose_config(overrides: list[str] | None = None) -> Config:
@@ -243,7 +290,17 @@ def compose_config(overrides: list[str] | None = None) -> Config:
     with initialize_config_dir(config_dir=str(CONF_DIR), version_base=None):
         dcfg = compose("config", overrides=list(overrides or []))
     cfg: Config = OmegaConf.to_object(dcfg)  # type: ignore[assignment]
-    return cfg
+    return settle(cfg)
+
+
+def default_run_dir(overrides: list[str] | None = None) -> Path:
+    """The run dir ``python -m dqn_patrol.train OVERRIDES`` writes (conf/config.yaml's ``hydra.run.dir``)."""
+    from hydra import compose, initialize_config_dir
+
+    register_configs()
+    with initialize_config_dir(config_dir=str(CONF_DIR), version_base=None):
+        dcfg = compose("config", overrides=list(overrides or []), return_hydra_config=True)
+    return Path(str(dcfg.hydra.run.dir))
 
 
 def describe_config_error(err: BaseException) -> str:

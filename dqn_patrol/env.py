@@ -1,42 +1,16 @@
-"""The patrol ring as a Gymnasium environment (pure numpy).
+"""The patrol ring as a Gymnasium environment, :class:`PatrolRingEnv` (pure numpy).
 
-Description
-    A patrol robot drives once round a closed route on a grid (section 3.2, Figures 5 and 6). The loop is
-    split into segments: the robot starts at S and must reach the first target; a reached target becomes the
-    next segment's start, the next target lies forward along the route, and the free cell just behind the
-    reached target on the route becomes an obstacle (a *blocked* cell) so the robot cannot turn back. The
-    last target is S itself; it counts only once the robot has driven round the core (winding number != 0),
-    so that with ``segments=1`` (the plain-DQN ablation) stepping off S and back is not a patrol.
-
-Action Space
-    ``Discrete(4)``: up, down, left, right; ``actions=8`` adds the diagonals (no corner cutting).
-
-Observation
-    ``observation="ptz"``: the PTZ camera view, a ``view_size`` x ``view_size`` window of the grid centred on
-    the robot in three channels (map obstacles, incl. outside the grid; blocked cells; the target when in
-    view), flattened channel-major, followed by the target's position relative to the robot
-    ``(d_row / (H - 1), d_col / (W - 1))``. ``observation="coords"``: the relative position alone, as in the
-    tutorial maze code the paper builds on. A ``Box(-1, 1)`` of float32.
-
-Rewards
-    Eq. (7): -1 for driving into an obstacle, +1 on the target, ``mu`` on a cell whose 3x3 block holds no
-    obstacle, 0 otherwise (see :mod:`dqn_patrol.reward`).
-
-Termination
-    ``terminated`` on a collision (the next episode starts at the current segment's start) and on reaching the
-    target (the next episode starts the next segment there; after the last target, the patrol restarts).
-    ``truncated`` after ``max_episode_steps`` steps; the next episode restarts the current segment.
-    ``reset(seed=...)`` or ``reset(options={"restart": True})`` restarts the whole patrol;
-    ``reset(options={"start": (row, col)})`` places the robot on that free cell.
-
-Registered Configurations
-    ``dqn_patrol/PatrolRing-v0``; keyword arguments: ``map`` (``ring30``, ``corridor30`` or an ASCII file),
-    ``mu``, ``segments``, ``observation``, ``actions``, ``view_size``, ``max_episode_steps``, ``map_seed``,
-    ``obstacles``.
+Registered as ``dqn_patrol/PatrolRing-v0`` (importing :mod:`dqn_patrol` registers it). The default observation
+(``observation="ptz"``, ``view_size=5``) is a float32 vector of 79 = 3 * 5 * 5 + 2 + 2 values: three 5x5 camera
+channels, the target's offset scaled by the grid size, and the same offset scaled by the view radius. The class
+docstring says what each part is, and what every keyword argument allows.
 """
 
 from __future__ import annotations
 
+import math
+import numbers
+import os
 from typing import Any
 
 import gymnasium as gym
@@ -46,14 +20,130 @@ from dqn_patrol.maps import MOVES_4, MOVES_8, Cell, PatrolMap, build_route, cros
 from dqn_patrol.reward import bonus_mask, case, reward_table
 
 OBSERVATIONS = ("ptz", "coords")
+MAX_OBSTACLES = 100  # corridor30's five-wide corridor is closed long before; placing more only searches longer
+
+
+def _shown(value: object) -> str:
+    """A value as an error message shows it: a number as the CLI would (``mu=-3``), anything else as its repr."""
+    return str(value) if isinstance(value, numbers.Number) else repr(value)
+
+
+def _refuse(ok: bool, key: str, value: object, allowed: str) -> None:
+    if not ok:
+        raise ValueError(f"{key}={_shown(value)}: {allowed}")
+
+
+def _is_int(value: object) -> bool:
+    return isinstance(value, numbers.Integral) and not isinstance(value, bool)
+
+
+def check_mu(value: object) -> float:
+    """``value`` as the bonus mu of eq. (7), a float; a ValueError (the CLI's wording) unless a number in [0, 1]."""
+    mu = float(value) if isinstance(value, numbers.Real) and not isinstance(value, bool) else math.nan
+    _refuse(0.0 <= mu <= 1.0, "mu", value, "must be a number in [0, 1] (eq. (7))")  # nan and inf fail too
+    return mu
 
 
 class PatrolRingEnv(gym.Env[np.ndarray, np.int64]):
+    """A patrol robot drives once round a closed route on a grid (section 3.2, Figures 5 and 6).
+
+    ## Description
+
+    The route is the shortest closed walk from the start ``S`` back to ``S`` round the map's obstacle core
+    (:func:`dqn_patrol.maps.build_route`). It is split into segments: the robot starts at ``S`` and must reach
+    the first target; a reached target becomes the next segment's start, the next target lies forward along
+    the route, and the route cell just behind the reached target becomes an obstacle (a *blocked* cell, unless
+    the route passes it again) so that the robot cannot turn back. The last target is ``S`` itself; it counts
+    only once the robot has driven round the core (winding number != 0), so that with ``segments=1`` (the
+    plain-DQN ablation) stepping off ``S`` and back is not a patrol. Without waypoints the targets are
+    ``segments`` equal distances apart along the route; with waypoints ``1``..``9`` in the map there is one
+    target per waypoint, then ``S``.
+
+    ## Action Space
+
+    ``Discrete(4)``, or ``Discrete(8)`` with ``actions=8``:
+
+    | Num | Move                | Num | Move (``actions=8`` only) |
+    |-----|---------------------|-----|---------------------------|
+    | 0   | up (row - 1)        | 4   | up-left                   |
+    | 1   | down (row + 1)      | 5   | up-right                  |
+    | 2   | left (column - 1)   | 6   | down-left                 |
+    | 3   | right (column + 1)  | 7   | down-right                |
+
+    A diagonal move may not cut a corner: both cells it passes beside must be free.
+
+    ## Observation Space
+
+    ``Box(-1, 1, (n,), float32)``. With ``observation="ptz"`` (the default), ``n = 3 * v * v + 4`` for
+    ``v = view_size``, 79 for the default ``view_size=5``, in this order:
+
+    | Index (v = 5) | Size  | What                                                                          |
+    |---------------|-------|-------------------------------------------------------------------------------|
+    | 0-24          | v * v | map obstacles in the v x v PTZ window centred on the robot (outside: 1)       |
+    | 25-49         | v * v | blocked cells in the window                                                   |
+    | 50-74         | v * v | the target, when it is in the window                                          |
+    | 75-76         | 2     | the target's offset ``(d_row / (H - 1), d_col / (W - 1))`` on an H x W grid   |
+    | 77-78         | 2     | the same offset in view radii, ``clip(d / (v // 2 + 1), -1, 1)`` (fine near)  |
+
+    Each window is row-major, 1.0 where the cell is what the channel shows (0.0 elsewhere). With
+    ``observation="coords"``, ``n = 2``: the offset ``(d_row / (H - 1), d_col / (W - 1))`` alone, as in the
+    tutorial maze code the paper builds on.
+
+    ## Rewards
+
+    Eq. (7) for the cell moved onto: -1 for driving into an obstacle (a map obstacle, a blocked cell, outside
+    the grid, or a cut corner; the robot stays where it is), +1 on the target, ``mu`` on a cell whose 3x3 block
+    holds no obstacle, 0 otherwise (:mod:`dqn_patrol.reward`).
+
+    ## Starting State
+
+    The robot starts on ``S``, segment 0. After a reached target the next episode starts the next segment on
+    that target; after a collision or a truncation it restarts the current segment on its start.
+    ``reset(seed=...)`` or ``reset(options={"restart": True})`` restarts the whole patrol (segment 0, no blocked
+    cells); ``reset(options={"start": (row, col)})`` places the robot on that free cell instead.
+
+    ## Episode End
+
+    ``terminated`` on a collision and on reaching the target; after the last target (``S``, the loop
+    completed) the next reset restarts the patrol. ``truncated`` after ``max_episode_steps`` steps.
+
+    ``info``: ``segment`` (from ``reset`` and ``step``), and from ``step`` ``collision``, ``target_reached``
+    and ``loop_completed``.
+
+    ## Arguments
+
+    - ``map``: ``"ring30"`` (Figure 5, the default), ``"corridor30"`` (Figure 6), the path of an ASCII map file
+      (``#`` obstacle, ``.`` free, ``S`` start, ``1``..``9`` waypoints; :mod:`dqn_patrol.maps`), or a
+      :class:`~dqn_patrol.maps.PatrolMap`.
+    - ``mu``: the bonus of eq. (7), a number in [0, 1]; default 0. Settable later as ``env.mu`` (the mu
+      schedule does so), checked the same way.
+    - ``segments``: targets round the loop, an integer from 1 to the loop's length; default 16 (about 6 cells
+      apart on ring30). Ignored for a map with waypoints.
+    - ``observation``: ``"ptz"`` (default) or ``"coords"``.
+    - ``actions``: 4 (default) or 8.
+    - ``view_size``: side of the PTZ window, an odd integer >= 1; default 5.
+    - ``max_episode_steps``: the env's own step cap, an integer >= 1; default 200. ``gym.make`` takes a keyword
+      of this name for itself (a ``TimeLimit`` wrapper) and does not pass it on: the env's cap then stays 200
+      and truncates first if the wrapper's is larger. Construct ``PatrolRingEnv`` directly to change it.
+    - ``map_seed``: seed of corridor30's random obstacles, an integer >= 0; default 0.
+    - ``obstacles``: how many random obstacles corridor30 places, an integer in 0..100; default 12.
+    - ``render_mode``: ``None`` or ``"rgb_array"`` (:meth:`render`).
+
+    A bad value is refused at construction with a ValueError that names it as the training CLI's key does
+    (``mu=-3: must be a number in [0, 1] (eq. (7))``, ``env.segments=0: must be an integer >= 1``).
+
+    ## Registered Configurations
+
+    - ``dqn_patrol/PatrolRing-v0`` (importing :mod:`dqn_patrol` registers it); every argument above but
+      ``max_episode_steps`` is a keyword of ``gym.make``, e.g.
+      ``gym.make("dqn_patrol/PatrolRing-v0", map="corridor30", mu=0.5)``.
+    """
+
     metadata = {"render_modes": ["rgb_array"], "render_fps": 8}  # noqa: RUF012 - Gymnasium's convention
 
     def __init__(
         self,
-        map: str | PatrolMap = "ring30",  # noqa: A002 - the paper's and the config's name
+        map: str | os.PathLike[str] | PatrolMap = "ring30",  # noqa: A002 - the paper's and the config's name
         mu: float = 0.0,
         segments: int = 16,
         observation: str = "ptz",
@@ -64,20 +154,51 @@ class PatrolRingEnv(gym.Env[np.ndarray, np.int64]):
         obstacles: int = 12,
         render_mode: str | None = None,
     ) -> None:
-        if observation not in OBSERVATIONS:
-            raise ValueError(f"env.observation={observation!r}: allowed {', '.join(OBSERVATIONS)}")
-        if actions not in (4, 8):
-            raise ValueError(f"env.actions={actions}: allowed 4 or 8")
-        if view_size < 1 or view_size % 2 == 0:
-            raise ValueError(f"env.view_size={view_size}: must be an odd number >= 1")
-        if segments < 1:
-            raise ValueError(f"env.segments={segments}: must be >= 1")
-        if max_episode_steps < 1:
-            raise ValueError(f"env.max_episode_steps={max_episode_steps}: must be >= 1")
-        self.pmap = map if isinstance(map, PatrolMap) else load_map(map, map_seed, obstacles)
+        mu = check_mu(mu)
+        _refuse(
+            isinstance(map, str | os.PathLike | PatrolMap),
+            "env.map",
+            map,
+            "use ring30, corridor30, the path of an ASCII map file or a PatrolMap",
+        )
+        _refuse(
+            isinstance(observation, str) and observation in OBSERVATIONS,
+            "env.observation",
+            observation,
+            f"allowed {', '.join(OBSERVATIONS)}",
+        )
+        _refuse(_is_int(actions) and actions in (4, 8), "env.actions", actions, "allowed 4 or 8")
+        _refuse(
+            _is_int(view_size) and view_size >= 1 and view_size % 2 == 1,
+            "env.view_size",
+            view_size,
+            "must be an odd integer >= 1",
+        )
+        _refuse(_is_int(segments) and segments >= 1, "env.segments", segments, "must be an integer >= 1")
+        _refuse(
+            _is_int(max_episode_steps) and max_episode_steps >= 1,
+            "env.max_episode_steps",
+            max_episode_steps,
+            "must be an integer >= 1",
+        )
+        _refuse(_is_int(map_seed) and map_seed >= 0, "env.map_seed", map_seed, "must be an integer >= 0")
+        _refuse(
+            _is_int(obstacles) and 0 <= obstacles <= MAX_OBSTACLES,
+            "env.obstacles",
+            obstacles,
+            f"must be an integer in 0..{MAX_OBSTACLES}",
+        )
+        _refuse(
+            render_mode is None or render_mode in self.metadata["render_modes"],
+            "render_mode",
+            render_mode,
+            f"allowed None or {', '.join(self.metadata['render_modes'])}",
+        )
+        segments, view_size, max_episode_steps = int(segments), int(view_size), int(max_episode_steps)
+        self.pmap = map if isinstance(map, PatrolMap) else load_map(os.fspath(map), int(map_seed), int(obstacles))
         self.moves = MOVES_4 if actions == 4 else MOVES_8
         self.route = build_route(self.pmap, segments, self.moves)
-        self.mu = float(mu)
+        self.mu = mu
         self.observation_kind = observation
         self.view_size = view_size
         self.max_episode_steps = max_episode_steps
@@ -100,12 +221,12 @@ class PatrolRingEnv(gym.Env[np.ndarray, np.int64]):
 
     @property
     def mu(self) -> float:
-        """The bonus of eq. (7) (settable: the mu schedule changes it during training)."""
+        """The bonus of eq. (7) (settable, a number in [0, 1]: the mu schedule changes it during training)."""
         return self._mu
 
     @mu.setter
     def mu(self, value: float) -> None:
-        self._mu = float(value)
+        self._mu = check_mu(value)
         self._rewards = tuple(reward_table(self._mu).tolist())  # Python floats: the step returns one
 
     @property

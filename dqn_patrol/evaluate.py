@@ -1,8 +1,9 @@
-"""``python -m dqn_patrol.evaluate RUN_DIR|CHECKPOINT``: a greedy patrol round the loop, and Figure 9.
+"""``python -m dqn_patrol.evaluate RUN_DIR``: the trained policy's patrol round the loop, and Figure 9.
 
-Loads the trained Eval_net from a run's checkpoint, drives the greedy policy from S through every segment
-(the testing stage of section 4.3), prints a summary and draws ``route.png``: the grid, the obstacles in black,
-the cells blocked by the target-point function in blue (as in Figure 9), the targets in yellow and the path.
+Loads Eval_net from a run's checkpoint and drives it from S through every segment (the testing stage of section
+4.3): one greedy patrol by default, or ``--episodes N`` patrols with ``--epsilon`` random actions, reporting the
+completion rate and the mean return; draws ``route.png`` (obstacles black, cells blocked by the target-point
+function blue, targets yellow, the path red) and, with ``--gif``, ``patrol.gif``.
 """
 
 from __future__ import annotations
@@ -10,7 +11,8 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-from collections.abc import Callable
+import types
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -21,15 +23,33 @@ from omegaconf import OmegaConf
 from dqn_patrol.config import Config, ConfigError
 from dqn_patrol.env import PatrolRingEnv
 from dqn_patrol.maps import MapError
-from dqn_patrol.patrol import PatrolResult, greedy_patrol
+from dqn_patrol.patrol import greedy_patrol
+from dqn_patrol.render import draw_route
 from dqn_patrol.run.checkpoint import CheckpointError, load_checkpoint
 
 
-def load_policy(path: Path, device: str = "cpu") -> tuple[Config, PatrolRingEnv, Callable[[np.ndarray], int]]:
-    """The config, a fresh env and the greedy policy of a run directory or checkpoint file."""
+@dataclass
+class Policy:
+    """A trained Eval_net as a policy: ``act(obs)`` is argmax_a Q(obs, a; theta); ``env`` a fresh env of its run."""
+
+    config: Config
+    env: PatrolRingEnv
+    net: torch.nn.Module
+    device: str = "cpu"
+
+    def act(self, obs: np.ndarray) -> int:
+        with torch.no_grad():
+            return int(self.net(torch.as_tensor(obs, device=self.device)[None]).argmax(dim=1).item())
+
+    __call__ = act
+
+
+def load_policy(path: str | Path, device: str = "cpu") -> Policy:
+    """The greedy policy of a finished run directory (or of a ``checkpoint.pt``)."""
     from dqn_patrol.run.loop import make_env, make_network
     from dqn_patrol.run.resume import CHECKPOINT
 
+    path = Path(path)
     ckpt = path / CHECKPOINT if path.is_dir() else path
     seed_dirs = sorted(p.name for p in path.glob("seed*") if (p / CHECKPOINT).is_file()) if path.is_dir() else []
     if not ckpt.is_file() or (seed_dirs and not _finished(ckpt)):
@@ -47,81 +67,97 @@ def load_policy(path: Path, device: str = "cpu") -> tuple[Config, PatrolRingEnv,
         net.load_state_dict(state["seeds"][str(cfg.seed)]["agent"]["eval_net"])
     except (KeyError, RuntimeError, TypeError) as err:  # e.g. a network of another shape, from an older version
         raise CheckpointError(f"checkpoint {ckpt}: its network does not fit this config ({err})") from None
-
-    def policy(obs: np.ndarray) -> int:
-        """a = argmax_a Q(s, a; theta)."""
-        with torch.no_grad():
-            return int(net(torch.from_numpy(obs).to(device)[None]).argmax(dim=1).item())
-
-    return cfg, env, policy
+    return Policy(cfg, env, net, device)
 
 
 def _finished(ckpt: Path) -> bool:
     return ckpt.is_file() and bool(load_checkpoint(ckpt).get("finished"))
 
 
-def draw_route(env: PatrolRingEnv, result: PatrolResult, out: Path, title: str = "") -> None:
-    """Figure 9: obstacles black, blocked cells blue, targets yellow, start red, the path as a line."""
-    import matplotlib
+def evaluate(
+    path: str | Path,
+    episodes: int = 1,
+    epsilon: float = 0.0,
+    seed: int = 0,
+    out: Path | None = None,
+    gif: bool = False,
+    device: str = "cpu",
+) -> dict[str, Any]:
+    """Patrol ``episodes`` times from S; the completion rate (with its exact 95% interval) and the mean return.
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    With ``epsilon=0`` (the testing stage of section 4.3) the policy and the env are deterministic, so every
+    episode is the same greedy patrol; ``epsilon > 0`` (e.g. 0.05) samples ``episodes`` different ones, seeded by
+    ``seed``. The first episode is drawn into ``route.png`` (and ``patrol.gif`` with ``gif=True``).
+    """
+    from dqn_patrol.analysis.stats import clopper_pearson
 
-    grid = env.pmap.grid
-    img = np.ones((*grid.shape, 3))
-    img[grid == 1] = 0.0
-    for r, c in result.blocked:
-        img[r, c] = (0.15, 0.35, 0.9)
-    h, w = grid.shape
-    fig, ax = plt.subplots(figsize=(max(4.0, w / 5), max(4.0, h / 5)))
-    ax.imshow(img, interpolation="nearest")
-    targets = [env.route.cells[t] for t in env.route.targets]
-    ax.scatter([c for _, c in targets], [r for r, _ in targets], s=60, c="gold", edgecolors="k", zorder=3)
-    path = np.array(result.path)
-    ax.plot(path[:, 1], path[:, 0], "-", color="tab:red", lw=2, zorder=4)
-    ax.scatter([env.pmap.start[1]], [env.pmap.start[0]], s=90, c="red", edgecolors="k", zorder=5)
-    ax.set_xticks(np.arange(-0.5, w, 1), minor=True)
-    ax.set_yticks(np.arange(-0.5, h, 1), minor=True)
-    ax.grid(which="minor", color="0.85", lw=0.4)
-    ax.tick_params(which="both", length=0, labelbottom=False, labelleft=False)
-    verdict = "loop completed" if result.completed else f"stopped: {result.reason}"
-    ax.set_title(f"{title} {verdict}, {result.steps} steps".strip())
-    fig.tight_layout()
-    tmp = out.with_name(f".{out.name}.tmp.png")
-    fig.savefig(tmp, dpi=100)
-    plt.close(fig)
-    tmp.replace(out)
-
-
-def evaluate(path: Path, out: Path | None = None, device: str = "cpu") -> dict[str, Any]:
-    cfg, env, policy = load_policy(path, device)
-    result = greedy_patrol(env, policy)
+    if episodes < 1:
+        raise ConfigError(f"episodes={episodes}: must be >= 1")
+    if not (0.0 <= epsilon <= 1.0):
+        raise ConfigError(f"epsilon={epsilon}: must be in [0, 1] (the probability of a random action)")
+    path = Path(path)
+    policy = load_policy(path, device)
+    cfg, env = policy.config, policy.env
+    rng = np.random.default_rng(seed)
+    # The first patrol is recorded for the GIF; with epsilon = 0 every patrol is that one (nothing is random).
+    first = greedy_patrol(env, policy.act, record=gif, epsilon=epsilon, rng=rng)
+    results = [first, *(greedy_patrol(env, policy.act, epsilon=epsilon, rng=rng) for _ in range(episodes - 1))]
     out = out or (path if path.is_dir() else path.parent) / "route.png"
-    draw_route(env, result, out, title=f"{cfg.variant.name} (mu={cfg.mu:g}) seed {cfg.seed}:")
+    title = f"{cfg.variant.name} (mu={cfg.variant.mu:g}) seed {cfg.seed}"
+    draw_route(env, first, out, title=f"{title}:")
+    summary: dict[str, Any] = {}
+    if gif:
+        from dqn_patrol.render import write_gif
+
+        gif_path = out.with_name("patrol.gif")
+        write_gif(env, first.frames, gif_path, title=title)
+        summary["patrol_gif"] = str(gif_path)
+    completed = sum(r.completed for r in results)
+    low, high = clopper_pearson(completed, episodes)
     return {
-        "loop_completed": result.completed,
-        "path_length": result.steps,
-        "collisions": result.collisions,
-        "segments_reached": result.segments_reached,
+        "episodes": episodes,
+        "epsilon": epsilon,
+        "completion_rate": completed / episodes,
+        "completion_rate_ci95": [round(low, 4), round(high, 4)],
+        "mean_return": float(np.mean([r.ret for r in results])),
+        "mean_path_length": float(np.mean([r.steps for r in results])),
+        "greedy_loop_completed": first.completed,
+        "path_length": first.steps,
+        "collisions": first.collisions,
+        "segments_reached": first.segments_reached,
         "segments": env.num_segments,
-        "end": result.reason,
+        "end": first.reason,
         "route_png": str(out),
+        **summary,
     }
 
 
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(prog="python -m dqn_patrol.evaluate", description=__doc__.splitlines()[0])
     parser.add_argument("path", type=Path, help="a run directory or a checkpoint.pt")
+    parser.add_argument("--episodes", type=int, default=1, help="patrols from S (default 1)")
+    parser.add_argument("--epsilon", type=float, default=0.0, help="random-action probability (default 0: greedy)")
+    parser.add_argument("--seed", type=int, default=0, help="seeds the random actions")
     parser.add_argument("--out", type=Path, default=None, help="where to write the route figure")
+    parser.add_argument("--gif", action="store_true", help="also write patrol.gif, the patrol step by step")
     parser.add_argument("--device", default="cpu")
     args = parser.parse_args(argv)
     try:
-        summary = evaluate(args.path, args.out, args.device)
+        summary = evaluate(args.path, args.episodes, args.epsilon, args.seed, args.out, args.gif, args.device)
     except (CheckpointError, ConfigError, MapError) as err:
         print(f"error: {err}", file=sys.stderr)
         sys.exit(2)
     print(json.dumps(summary, indent=2))
 
+
+class _CallableModule(types.ModuleType):
+    """``dqn_patrol.evaluate(run_dir, ...)`` calls :func:`evaluate` even once this module is imported by name."""
+
+    def __call__(self, *args: Any, **kwargs: Any) -> dict[str, Any]:
+        return evaluate(*args, **kwargs)
+
+
+sys.modules[__name__].__class__ = _CallableModule
 
 if __name__ == "__main__":
     main()

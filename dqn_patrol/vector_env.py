@@ -38,7 +38,7 @@ from typing import Any
 
 import numpy as np
 
-from dqn_patrol.env import PatrolRingEnv
+from dqn_patrol.env import PatrolRingEnv, check_mu
 from dqn_patrol.maps import crossing, legal_move
 from dqn_patrol.reward import COLLISION, TARGET, case, reward_table
 
@@ -186,7 +186,7 @@ class PatrolRingVectorEnv:
 
     @mu.setter
     def mu(self, value: float) -> None:
-        self._mu = float(value)
+        self._mu = check_mu(value)  # refused as the env refuses it
         self._lut = reward_table(self._mu)
 
     @property

@@ -8,9 +8,11 @@
 #   SEEDS [10]                     seeds 0..SEEDS-1 of each variant
 #   LAUNCHER [joblib]              a hydra/launcher: joblib (every core), submitit_local (every job at once:
 #                                  small sweeps only), slurm_example (edit conf/hydra/launcher/slurm_example.yaml)
-#   SWEEP [multirun/table2]        sweep dir; finished runs found there again are reported, not retrained
-#                                  (delete it to train from scratch)
-#   OUT [experiments/table2]       aggregation output dir
+#   SWEEP [multirun/table2/seeds$SEEDS]  sweep dir; finished runs found there again are reported, not
+#                                  retrained (delete it to train from scratch)
+#   OUT                            aggregation output dir: experiments/table2 (the committed report) only for
+#                                  the committed seed count (SEEDS=10), else $SWEEP/report, so that a quick run
+#                                  never replaces the committed results
 #   MAX_ENV_STEPS [60000]          env-step budget of a Table 2 run (mu = 0.5 rarely stops on its own)
 #   ABLATION_MAX_ENV_STEPS [30000] env-step budget of an env.segments=1 run
 #   BATCHED [1]                    1: each group's seeds train in lockstep in one process (train.num_seeds;
@@ -27,8 +29,9 @@ cd "$(dirname "${BASH_SOURCE[0]}")/.."
 
 SEEDS="${SEEDS:-10}"
 LAUNCHER="${LAUNCHER:-joblib}"
-SWEEP="${SWEEP:-multirun/table2}"
-OUT="${OUT:-experiments/table2}"
+COMMITTED_SEEDS=10  # the seed count of the committed report in experiments/table2
+SWEEP="${SWEEP:-multirun/table2/seeds$SEEDS}"
+if [[ "$SEEDS" == "$COMMITTED_SEEDS" ]]; then OUT="${OUT:-experiments/table2}"; else OUT="${OUT:-$SWEEP/report}"; fi
 MAX_ENV_STEPS="${MAX_ENV_STEPS:-60000}"
 ABLATION_MAX_ENV_STEPS="${ABLATION_MAX_ENV_STEPS:-30000}"
 PYTHON="${PYTHON:-.venv/bin/python}"
@@ -38,10 +41,12 @@ if ! [[ "$SEEDS" =~ ^[1-9][0-9]*$ ]]; then
     echo "error: SEEDS=$SEEDS: must be a positive integer" >&2
     exit 2
 fi
-if [[ "$BATCHED" == 1 ]]; then
+if [[ "$BATCHED" == 1 ]]; then  # job dirs named by what is swept: variants/mu05/seed3/ holds seed 3 of mu05
     common=(seed=0 "train.num_seeds=$SEEDS" "hydra/launcher=$LAUNCHER" train.progress=false)
+    subdir='${variant.name}'
 else
     common=("seed=$(seq -s, 0 $((SEEDS - 1)))" "hydra/launcher=$LAUNCHER" train.progress=false)
+    subdir='${variant.name}/seed${seed}'
 fi
 
 status=0
@@ -52,11 +57,11 @@ keep_going() {  # run a command; remember the first failure instead of stopping 
 }
 variants() {
     "$PYTHON" -m dqn_patrol.train -m variant=dqn,mu05,mu1e6,changeable "${common[@]}" \
-        "train.max_env_steps=$MAX_ENV_STEPS" "hydra.sweep.dir=$SWEEP/variants"
+        "train.max_env_steps=$MAX_ENV_STEPS" "hydra.sweep.dir=$SWEEP/variants" "hydra.sweep.subdir=$subdir"
 }
 ablation() {
     "$PYTHON" -m dqn_patrol.train -m variant=dqn env.segments=1 "${common[@]}" \
-        "train.max_env_steps=$ABLATION_MAX_ENV_STEPS" "hydra.sweep.dir=$SWEEP/segments1"
+        "train.max_env_steps=$ABLATION_MAX_ENV_STEPS" "hydra.sweep.dir=$SWEEP/segments1" "hydra.sweep.subdir=$subdir"
 }
 start=$SECONDS
 echo "== Table 2 sweep: 4 variants x $SEEDS seeds, budget $MAX_ENV_STEPS env steps, launcher $LAUNCHER" >&2
@@ -75,6 +80,9 @@ else
     keep_going ablation
 fi
 echo "== training took $((SECONDS - start)) s (sweep status $status); aggregating into $OUT" >&2
+if [[ "$OUT" != experiments/table2 ]]; then
+    echo "== (the committed report, experiments/table2, is written only by SEEDS=$COMMITTED_SEEDS)" >&2
+fi
 keep_going "$PYTHON" -m dqn_patrol.table2 "$SWEEP" --out "$OUT"
 echo "== done in $((SECONDS - start)) s" >&2
 exit "$status"

@@ -122,8 +122,8 @@ def test_learning_every_agent_of_a_default_batch_patrols_ring30(tmp_path):
     """The default config, K=4: every agent completes the greedy loop, each exactly when its single run does."""
     metrics = train(compose_config(["train.num_seeds=4", "train.progress=false"]), tmp_path / "b")
     for m in metrics:
-        assert m["eval_loop_completed"] and m["stop_reason"] == "greedy_loop_completed", m
-        assert m["eval_collisions"] == 0 and m["eval_segments_reached"] == 16
+        assert m["greedy_loop_completed"] and m["stop_reason"] == "greedy_loop_completed", m
+        assert m["greedy_collisions"] == 0 and m["greedy_segments_reached"] == 16
         assert 0.0 < m["final_loss"] < 0.1
     fastest = min(metrics, key=lambda m: m["env_steps"])
     (single,) = train(compose_config([f"seed={fastest['seed']}", "train.progress=false"]), tmp_path / "single")

@@ -1,10 +1,9 @@
-"""Issue 5: ``make bench`` (experiments/bench/) in its quick smoke mode writes every section."""
+"""``make bench`` (experiments/bench/) in its quick smoke mode writes every section."""
 
 from __future__ import annotations
 
 import json
 import subprocess
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -142,7 +141,6 @@ def test_sb3_kwargs_match_table1() -> None:
     assert kw["target_update_interval"] == 1000  # 200 learning steps x 5 env steps
     assert kw["exploration_initial_eps"] == kw["exploration_final_eps"] == 0.1
     assert (kw["learning_rate"], kw["gamma"], kw["batch_size"], kw["buffer_size"]) == (0.01, 0.9, 32, 20000)
-    assert Path(ROOT / "experiments" / "bench" / "run.py").exists()
 
 
 def test_learning_step_flops_counts_the_products_by_hand() -> None:

@@ -1,5 +1,6 @@
 from __future__ import annotations
 
+import re
 from itertools import pairwise
 
 import gymnasium as gym
@@ -8,6 +9,7 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 import dqn_patrol
+import dqn_patrol.env
 from dqn_patrol.env import PatrolRingEnv
 from dqn_patrol.maps import MOVES_4, legal_move
 from tests.conftest import SMALL_RING
@@ -204,3 +206,122 @@ def test_memoised_observations_are_computed_ones():
     check(env.observe())
     for action in np.random.default_rng(1).integers(4, size=2000):
         step(int(action))
+
+
+def test_docstring_observation_size_is_the_space():
+    """The module and class docstrings state 79 = 3 * 5 * 5 + 2 + 2 for the default config: it is the space."""
+    env = gym.make(dqn_patrol.ENV_ID)
+    assert env.observation_space.shape == (3 * 5 * 5 + 2 + 2,) == (79,)
+    module_doc, class_doc = dqn_patrol.env.__doc__ or "", PatrolRingEnv.__doc__ or ""
+    assert "79 = 3 * 5 * 5 + 2 + 2" in module_doc
+    assert "``n = 3 * v * v + 4``" in class_doc and "79 for the default ``view_size=5``" in class_doc
+    assert "75-76" in class_doc and "77-78" in class_doc  # the last index the table names is 78 = 79 - 1
+    for view_size in (1, 3, 7):
+        shape = PatrolRingEnv(view_size=view_size).observation_space.shape
+        assert shape == (3 * view_size * view_size + 4,)
+    assert "``n = 2``" in class_doc and PatrolRingEnv(observation="coords").observation_space.shape == (2,)
+
+
+BAD_MU = [-3, -0.1, 1.5, float("nan"), float("inf"), "0.5", None, True, [0.5]]
+
+
+@pytest.mark.parametrize("mu", BAD_MU, ids=repr)
+def test_bad_mu_is_refused_at_construction_with_the_cli_wording(mu):
+    shown = str(mu) if isinstance(mu, int | float) else repr(mu)
+    message = f"^mu={re.escape(shown)}: must be a number in \\[0, 1\\] \\(eq\\. \\(7\\)\\)$"
+    with pytest.raises(ValueError, match=message):
+        PatrolRingEnv(mu=mu)
+    with pytest.raises(ValueError, match=message):
+        gym.make(dqn_patrol.ENV_ID, mu=mu)
+
+
+def test_mu_minus_3_reads_as_the_cli_says_it():
+    with pytest.raises(ValueError) as err:
+        gym.make(dqn_patrol.ENV_ID, mu=-3)
+    assert str(err.value) == "mu=-3: must be a number in [0, 1] (eq. (7))"
+
+
+@pytest.mark.parametrize("mu", [0, 0.0, 1e-6, 0.5, 1, np.float32(0.25), np.float64(1.0)])
+def test_good_mu_is_taken_as_a_float(mu):
+    env = PatrolRingEnv(mu=mu)
+    assert env.mu == float(mu) and type(env.mu) is float
+
+
+@pytest.mark.parametrize("mu", [float("nan"), -3, 1.5, "0"], ids=repr)
+def test_setting_a_bad_mu_later_is_refused_and_keeps_the_old_one(mu):
+    env = gym.make(dqn_patrol.ENV_ID, mu=0.5).unwrapped
+    with pytest.raises(ValueError, match=r"^mu=.*: must be a number in \[0, 1\] \(eq\. \(7\)\)$"):
+        env.mu = mu
+    assert env.mu == 0.5
+    env.reset(seed=0)
+    assert env.step(RIGHT)[1] == 0.5  # the reward table is still mu = 0.5's
+    env.mu = 0.0  # the mu schedule's switch
+    assert env.mu == 0.0
+
+
+def test_a_state_with_a_bad_mu_is_refused():
+    env = PatrolRingEnv()
+    state = env.state_dict()
+    state["mu"] = float("nan")
+    with pytest.raises(ValueError, match=r"^mu=nan: "):
+        PatrolRingEnv().load_state_dict(state)
+
+
+BAD_KWARGS = [
+    ({"segments": 0}, r"^env\.segments=0: must be an integer >= 1$"),
+    ({"segments": -2}, r"^env\.segments=-2: must be an integer >= 1$"),
+    ({"segments": 2.5}, r"^env\.segments=2\.5: must be an integer >= 1$"),
+    ({"segments": "16"}, r"^env\.segments='16': must be an integer >= 1$"),
+    ({"segments": True}, r"^env\.segments=True: must be an integer >= 1$"),
+    ({"segments": 95}, r"^env\.segments=95: the loop of map ring30 has only 94 cells$"),
+    ({"view_size": 4}, r"^env\.view_size=4: must be an odd integer >= 1$"),
+    ({"view_size": 0}, r"^env\.view_size=0: must be an odd integer >= 1$"),
+    ({"view_size": -1}, r"^env\.view_size=-1: must be an odd integer >= 1$"),
+    ({"view_size": 5.0}, r"^env\.view_size=5\.0: must be an odd integer >= 1$"),
+    ({"actions": 6}, r"^env\.actions=6: allowed 4 or 8$"),
+    ({"actions": 4.0}, r"^env\.actions=4\.0: allowed 4 or 8$"),
+    ({"actions": "4"}, r"^env\.actions='4': allowed 4 or 8$"),
+    ({"observation": "pixels"}, r"^env\.observation='pixels': allowed ptz, coords$"),
+    ({"observation": None}, r"^env\.observation=None: allowed ptz, coords$"),
+    ({"map_seed": -1}, r"^env\.map_seed=-1: must be an integer >= 0$"),
+    ({"map_seed": 1.5}, r"^env\.map_seed=1\.5: must be an integer >= 0$"),
+    ({"obstacles": -1}, r"^env\.obstacles=-1: must be an integer in 0\.\.100$"),
+    ({"obstacles": 1000000}, r"^env\.obstacles=1000000: must be an integer in 0\.\.100$"),
+    ({"obstacles": 3.0}, r"^env\.obstacles=3\.0: must be an integer in 0\.\.100$"),
+    ({"map": "no/such/map.txt"}, r"^env\.map=no/such/map\.txt: no such map file"),
+    ({"map": 30}, r"^env\.map=30: use ring30, corridor30, the path of an ASCII map file or a PatrolMap$"),
+    ({"map": None}, r"^env\.map=None: use ring30, corridor30"),
+    ({"render_mode": "ansi"}, r"^render_mode='ansi': allowed None or rgb_array$"),
+]
+
+
+@pytest.mark.parametrize(("kwargs", "message"), BAD_KWARGS, ids=lambda v: repr(v) if isinstance(v, dict) else "")
+@pytest.mark.filterwarnings("ignore:.*not in the possible render_modes")  # gym.make's own word on render_mode
+def test_bad_keyword_arguments_are_refused_naming_the_keyword(kwargs, message):
+    with pytest.raises(ValueError, match=message):
+        PatrolRingEnv(**kwargs)
+    with pytest.raises(ValueError, match=message):
+        gym.make(dqn_patrol.ENV_ID, **kwargs)
+
+
+@pytest.mark.parametrize(("steps", "shown"), [(0, "0"), (-5, "-5"), (2.5, "2.5"), ("200", "'200'"), (True, "True")])
+def test_bad_max_episode_steps_is_refused(steps, shown):
+    with pytest.raises(ValueError, match=rf"^env\.max_episode_steps={re.escape(shown)}: must be an integer >= 1$"):
+        PatrolRingEnv(max_episode_steps=steps)
+
+
+def test_gym_make_keeps_max_episode_steps_for_its_own_time_limit():
+    """gym.make takes max_episode_steps itself (a TimeLimit wrapper) and refuses a bad one in its own words;
+    the env's own cap stays at its default (the class docstring says so)."""
+    with pytest.raises(ValueError, match="max_episode_steps"):
+        gym.make(dqn_patrol.ENV_ID, max_episode_steps=0)
+    env = gym.make(dqn_patrol.ENV_ID, max_episode_steps=50)
+    assert isinstance(env, gym.wrappers.TimeLimit) and env.unwrapped.max_episode_steps == 200
+
+
+def test_good_keyword_arguments_of_other_numeric_types_are_taken(write_map):
+    env = PatrolRingEnv(segments=np.int64(4), view_size=np.int32(3), max_episode_steps=np.int64(7), obstacles=0)
+    assert env.num_segments == 4 and env.obs_dim == 3 * 9 + 4 and env.max_episode_steps == 7
+    assert PatrolRingEnv(map="corridor30", map_seed=np.int64(3), obstacles=np.int64(0)).pmap.name == "corridor30"
+    path = write_map(SMALL_RING)
+    assert PatrolRingEnv(map=path, segments=3).pmap.name == str(path)  # a pathlib.Path is a map file too

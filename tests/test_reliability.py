@@ -1,4 +1,4 @@
-"""Issue 4: one-line errors, exact determinism, kill-safe resume."""
+"""One-line errors, exact determinism, kill-safe and interrupt-safe resume (docs/reliability.md)."""
 
 from __future__ import annotations
 
@@ -30,6 +30,19 @@ def assert_one_line_error(proc: subprocess.CompletedProcess[str], *needles: str)
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("error: "), proc.stderr
     assert "Traceback" not in proc.stderr
+    for needle in needles:
+        assert needle in lines[0]
+
+
+def assert_precheck_error(capsys: pytest.CaptureFixture[str], argv: list[str], *needles: str) -> None:
+    """What the CLI does before Hydra starts (dqn_patrol.train.precheck), in this process: exit 2 and one line."""
+    from dqn_patrol.train import precheck
+
+    with pytest.raises(SystemExit) as stop:
+        precheck(argv)
+    assert stop.value.code == 2
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: "), lines
     for needle in needles:
         assert needle in lines[0]
 
@@ -67,11 +80,21 @@ def assert_one_line_error(proc: subprocess.CompletedProcess[str], *needles: str)
         ("algo=nope", "algo=nope"),
     ],
 )
-def test_bad_values_get_a_one_line_error_and_no_result(tmp_path, override, needle):
+def test_bad_values_get_a_one_line_error_and_no_result(tmp_path, capsys, override, needle):
+    run = tmp_path / "run"
+    assert_precheck_error(capsys, [override, f"hydra.run.dir={run}"], needle)
+    assert not run.exists()  # refused before Hydra made the run directory: nothing half-written
+
+
+@pytest.mark.parametrize(
+    ("override", "needle"), [("mu=1.5", "mu=1.5"), ("agent.nonexistent=1", "agent.nonexistent"), ("algo=nope", "algo")]
+)
+def test_the_cli_refuses_bad_values_in_one_line_without_a_traceback(tmp_path, override, needle):
+    """The same check as above through a real process: the CLI runs precheck before Hydra starts."""
     run = tmp_path / "run"
     proc = train_cli(override, f"hydra.run.dir={run}")
     assert_one_line_error(proc, needle)
-    assert not run.exists()  # refused before Hydra made the run directory: nothing half-written
+    assert not run.exists()
 
 
 @pytest.mark.parametrize(
@@ -84,10 +107,9 @@ def test_bad_values_get_a_one_line_error_and_no_result(tmp_path, override, needl
         ("#####\n#S..#\n#...#\n#####\n", "no closed loop"),
     ],
 )
-def test_malformed_map_files_are_refused(tmp_path, write_map, text, needle):
+def test_malformed_map_files_are_refused(tmp_path, capsys, write_map, text, needle):
     path = write_map(text, "bad_map.txt")
-    proc = train_cli(f"env.map={path}", f"hydra.run.dir={tmp_path / 'run'}")
-    assert_one_line_error(proc, needle, "bad_map.txt")
+    assert_precheck_error(capsys, [f"env.map={path}", f"hydra.run.dir={tmp_path / 'run'}"], needle, "bad_map.txt")
     assert not (tmp_path / "run").exists()
 
 
@@ -126,6 +148,7 @@ def raw_points(run: Path) -> list[tuple[str, int]]:
     ]
 
 
+@pytest.mark.slow
 def test_sigkill_at_any_moment_then_resume_gives_the_same_run(tmp_path):
     ref = tmp_path / "ref"
     assert train_cli(*COMMON, f"hydra.run.dir={ref}").returncode == 0
@@ -159,6 +182,34 @@ def test_sigkill_at_any_moment_then_resume_gives_the_same_run(tmp_path):
     assert sorted(points) == sorted(raw_points(ref)) and len(points) == len(set(points))  # raw files too
 
 
+@pytest.mark.parametrize("sig", [signal.SIGINT, pytest.param(signal.SIGTERM, marks=pytest.mark.slow)])
+def test_ctrl_c_or_sigterm_saves_says_how_to_continue_and_the_same_command_continues_exactly(tmp_path, sig):
+    common = ["train.max_env_steps=20000", "train.stop_on_loop=false", "train.progress=false"]  # no checkpoint_every
+    ref = tmp_path / "ref"
+    assert train_cli(*common, f"hydra.run.dir={ref}").returncode == 0
+    run = tmp_path / "run"
+    args = [PYTHON, "-m", "dqn_patrol.train", *common, f"hydra.run.dir={run}"]
+    proc = subprocess.Popen(args, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 120
+    while time.time() < deadline and not (run / "tb").exists():  # training has started
+        time.sleep(0.01)
+    time.sleep(0.3)
+    proc.send_signal(sig)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 128 + sig, (proc.returncode, err)
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith(f"interrupted ({signal.Signals(sig).name}) at env step"), err
+    assert str(run / "checkpoint.pt") in lines[0] and "run the same command to continue" in lines[0]
+    assert not (run / "metrics.json").exists() and "Traceback" not in err
+    again = train_cli(*common, f"hydra.run.dir={run}")
+    assert again.returncode == 0 and "resuming" in again.stderr, again.stderr
+    m_ref, l_ref = comparable(ref)
+    m_run, l_run = comparable(run)
+    assert m_run == m_ref
+    np.testing.assert_array_equal(l_run, l_ref)
+    assert tb_steps(run) == tb_steps(ref)
+
+
 def test_finished_run_is_not_retrained(tmp_path):
     run = tmp_path / "run"
     args = ["train.max_env_steps=500", "train.stop_on_loop=false", "train.progress=false", f"hydra.run.dir={run}"]
@@ -169,6 +220,7 @@ def test_finished_run_is_not_retrained(tmp_path):
     assert (run / "metrics.json").read_text() == before
 
 
+@pytest.mark.slow
 def test_corrupt_checkpoint_gets_a_clear_error(tmp_path):
     run = tmp_path / "run"
     args = ["train.max_env_steps=500", "train.stop_on_loop=false", "train.progress=false", f"hydra.run.dir={run}"]
@@ -181,7 +233,7 @@ def test_corrupt_checkpoint_gets_a_clear_error(tmp_path):
     assert not (run / "metrics.json").exists()
 
 
-@pytest.mark.parametrize("batched", [False, True])
+@pytest.mark.parametrize("batched", [False, pytest.param(True, marks=pytest.mark.slow)])
 def test_checkpoint_of_another_version_is_refused(tmp_path, batched):
     """A run dir from an older dqn_patrol (another checkpoint format) is never reported as finished here."""
     run = tmp_path / "run"
@@ -231,6 +283,7 @@ def test_nan_from_a_diverging_run_exits_cleanly(tmp_path):
     assert not (run / "metrics.json").exists()
 
 
+@pytest.mark.slow
 def test_run_killed_before_any_checkpoint_restarts_and_says_so(tmp_path):
     run = tmp_path / "run"
     args = ["train.max_env_steps=800", "train.stop_on_loop=false", "train.progress=false", "train.log_every=50"]
@@ -248,7 +301,28 @@ def test_run_killed_before_any_checkpoint_restarts_and_says_so(tmp_path):
     assert len(steps) == len(set(steps))  # the first attempt's curves are purged, not duplicated
 
 
-@pytest.mark.parametrize(("lrs", "good", "bad"), [("0.01,-1", "0", "1"), ("-1,0.01", "1", "0")])
+@pytest.mark.parametrize(
+    "sweep_args",
+    [
+        ["agent.lr=0.01,-1"],
+        ["variant=dqn,nope"],
+        ["agent.lr=0.01", "env.segments=range(-1,2)"],
+        ["seed=0,1", "agent.optimizer=rmsprop,adamw"],
+    ],
+)
+def test_a_bad_value_inside_a_multirun_is_refused_in_one_line_before_any_job(tmp_path, capsys, sweep_args):
+    sweep = tmp_path / "sweep"
+    assert_precheck_error(capsys, ["-m", *sweep_args, "train.progress=false", f"hydra.sweep.dir={sweep}"])
+    assert not sweep.exists()
+    if sweep_args == ["agent.lr=0.01,-1"]:  # and through a real process, with Hydra's launcher
+        proc = train_cli("-m", *sweep_args, "train.progress=false", f"hydra.sweep.dir={sweep}")
+        assert_one_line_error(proc, "agent.lr=-1")
+        assert not sweep.exists()
+
+
+@pytest.mark.parametrize(
+    ("lrs", "good", "bad"), [("0.01,1e30", "0", "1"), pytest.param("1e30,0.01", "1", "0", marks=pytest.mark.slow)]
+)
 def test_one_failing_job_of_a_multirun_does_not_lose_the_others(tmp_path, lrs, good, bad):
     sweep = tmp_path / "sweep"
     proc = train_cli(
@@ -260,8 +334,8 @@ def test_one_failing_job_of_a_multirun_does_not_lose_the_others(tmp_path, lrs, g
         f"hydra.sweep.dir={sweep}",
         "hydra.sweep.subdir=${hydra.job.num}",
     )
-    assert proc.returncode != 0  # the sweep reports its failure...
-    assert "agent.lr=-1.0: must be a positive number" in proc.stderr
+    assert proc.returncode != 0  # the sweep reports its failure (a loss that overflows)...
+    assert "loss became" in proc.stderr
     assert (sweep / good / "metrics.json").is_file()  # ...and the good job's results are there
     assert not (sweep / bad / "metrics.json").exists()
 
@@ -303,6 +377,7 @@ def test_loading_a_run_dir_never_executes_code_from_it(tmp_path):
     assert not marker.exists()
 
 
+@pytest.mark.slow
 def test_a_second_writer_of_a_run_dir_is_refused(tmp_path):
     """While a run trains in a dir, a second run on it is refused in one line; the first finishes untouched."""
     run, ref = tmp_path / "run", tmp_path / "ref"
@@ -329,9 +404,9 @@ def test_a_failed_write_leaves_no_temp_file(tmp_path):
 
 
 @pytest.mark.parametrize("override", ["+train.max_env_step=5", "+agent.foo=1", "~seed"])
-def test_adding_or_deleting_config_keys_is_refused(tmp_path, override):
-    proc = train_cli(override, "train.max_env_steps=300", f"hydra.run.dir={tmp_path / 'run'}")
-    assert_one_line_error(proc, override, "cannot be added or deleted")
+def test_adding_or_deleting_config_keys_is_refused(tmp_path, capsys, override):
+    argv = [override, "train.max_env_steps=300", f"hydra.run.dir={tmp_path / 'run'}"]
+    assert_precheck_error(capsys, argv, override, "cannot be added or deleted")
     assert not (tmp_path / "run").exists()
 
 
@@ -376,6 +451,7 @@ def test_every_single_bit_flip_of_a_checkpoint_is_refused(tmp_path):
             load_checkpoint(tmp_path / "flipped.pt")
 
 
+@pytest.mark.slow
 def test_a_map_edited_in_place_is_not_resumed_and_a_code_change_is_said(tmp_path, write_map):
     from tests.conftest import SMALL_RING
 
@@ -402,6 +478,7 @@ def test_a_failing_disk_gets_one_line_naming_the_file(tmp_path):
     assert not any(p.name.endswith(".tmp") for p in run.iterdir())  # the failed write left no temp file
 
 
+@pytest.mark.slow
 def test_the_fault_sweep_loses_no_run(tmp_path):
     """experiments.faults at a small size: every fault kind, then every run complete and every killed job exact."""
     proc = subprocess.run(

@@ -58,7 +58,7 @@ def run_metrics(time_s: float, steps: int, completed: bool, final_loss: float = 
         "operation_time_s": time_s,
         "total_training_steps": steps,
         "final_loss": final_loss,
-        "eval_loop_completed": completed,
+        "greedy_loop_completed": completed,
         "first_greedy_loop_learn_step": steps if completed else None,
         "stop_reason": "greedy_loop_completed" if completed else "max_env_steps",
     }
@@ -188,7 +188,7 @@ def test_cli_exits_1_with_one_line_when_no_job_finished(tmp_path: Path):
     assert not (tmp_path / "out").exists()
 
 
-@pytest.mark.parametrize("launcher", ["joblib", "submitit_local"])
+@pytest.mark.parametrize("launcher", ["joblib", pytest.param("submitit_local", marks=pytest.mark.slow)])
 def test_multirun_on_a_launcher_then_aggregation(tmp_path: Path, launcher: str):
     sweep, out = tmp_path / "sweep", tmp_path / "out"
     proc = cli(
@@ -201,7 +201,9 @@ def test_multirun_on_a_launcher_then_aggregation(tmp_path: Path, launcher: str):
         f"hydra.sweep.dir={sweep}",
     )
     assert proc.returncode == 0, proc.stderr[-3000:]
-    for rel in ("dqn/seed0/0", "changeable/seed0/1"):
+    # job dirs named by the values: <variant>/<the other overrides>/seed<seed> (train.progress left out)
+    for variant in ("dqn", "changeable"):
+        rel = f"{variant}/train.max_env_steps=300,train.stop_on_loop=False/seed0"  # as the sweeper writes it
         assert (sweep / rel / "metrics.json").is_file() and (sweep / rel / ".hydra" / "overrides.yaml").is_file()
     if launcher == "joblib":
         proc = cli("dqn_patrol.table2", str(sweep), "--out", str(out), "--resamples", "1000")
@@ -221,17 +223,20 @@ def test_multirun_on_a_launcher_then_aggregation(tmp_path: Path, launcher: str):
 HOW_RUN = ("job", "overrides", "note", "operation_time_s", "first_greedy_loop_time_s")  # differ by design
 
 
+@pytest.mark.slow
 def test_table2_script_batched_and_not_give_the_same_runs(tmp_path):
     """experiments/table2.sh, tiny: BATCHED=1 (the default, ablation beside the variants) and BATCHED=0 train the
     same 10 runs (every metric but the times), and each aggregation lists them all."""
     rows = {}
+    committed = {p.name: p.stat().st_mtime_ns for p in (ROOT / "experiments" / "table2").iterdir()}
     for batched in ("1", "0"):
-        out = tmp_path / f"out{batched}"
+        # Without OUT, a run of fewer seeds than the committed report's writes beside its sweep, never over it
+        out = tmp_path / "sweep1" / "report" if batched == "1" else tmp_path / "out0"
         env = {
             "SEEDS": "2",
             "BATCHED": batched,
             "SWEEP": str(tmp_path / f"sweep{batched}"),
-            "OUT": str(out),
+            **({} if batched == "1" else {"OUT": str(out)}),
             "MAX_ENV_STEPS": "700",
             "ABLATION_MAX_ENV_STEPS": "500",
             "PYTHON": PYTHON,
@@ -247,6 +252,8 @@ def test_table2_script_batched_and_not_give_the_same_runs(tmp_path):
         rows[batched] = [{k: v for k, v in r.items() if k not in HOW_RUN} for r in runs]
     assert len(rows["1"]) == 10 and {r["group"] for r in rows["1"]} >= {"mu05", "dqn, env.segments=1"}
     assert rows["1"] == rows["0"]
+    assert {p.name: p.stat().st_mtime_ns for p in (ROOT / "experiments" / "table2").iterdir()} == committed
+    assert (tmp_path / "sweep1" / "variants" / "mu05" / "seed1" / "metrics.json").is_file()  # named by the sweep
 
 
 def test_every_seed_of_a_batched_job_is_a_run_or_a_listed_failure(tmp_path: Path):

@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from dqn_patrol.config import compose_config
+from dqn_patrol.config import ConfigError, compose_config, default_run_dir, validate
 from dqn_patrol.train import train
 from tests.conftest import PYTHON, ROOT, SMALL_RING
 
@@ -16,10 +16,9 @@ METRIC_KEYS = {
     "operation_time_s",
     "total_training_steps",
     "final_loss",
-    "loop_completed",
-    "eval_loop_completed",
-    "eval_path_length",
-    "eval_collisions",
+    "greedy_loop_completed",
+    "greedy_path_length",
+    "greedy_collisions",
     "env_steps",
     "episodes",
     "seed",
@@ -40,7 +39,11 @@ def test_cli_smoke_run_writes_metrics_curves_and_checkpoint(tmp_path):
     assert proc.returncode == 0, proc.stderr
     metrics = json.loads((run / "metrics.json").read_text())
     assert set(metrics) >= METRIC_KEYS
-    assert metrics["mu"] == 0.5 and metrics["variant"] == "changeable" and metrics["env_steps"] == 700
+    # mu=0.5 is Table 2's constant mu = 0.5 column, filed under its name (not the default variant's schedule)
+    assert metrics["mu"] == 0.5 and metrics["variant"] == "mu05" and metrics["mu_switch_step"] is None
+    assert metrics["env_steps"] == 700
+    assert "mu05: constant mu = 0.5" in proc.stdout and f"run dir {run}" in proc.stdout
+    assert "run dir" in (run / "train.log").read_text()
     # learning starts after 200 steps, then every 5th step: steps 205, 210, ..., 700
     assert metrics["total_training_steps"] == (700 - 200) // 5
     losses = np.load(run / "losses.npy")
@@ -64,13 +67,41 @@ def test_cli_smoke_run_writes_metrics_curves_and_checkpoint(tmp_path):
 
 
 def test_variants_set_mu_and_the_switch():
-    assert compose_config(["variant=dqn"]).mu == 0.0
-    assert compose_config(["variant=mu05"]).mu == 0.5
+    assert compose_config(["variant=dqn"]).variant.mu == 0.0
+    assert compose_config(["variant=mu05"]).variant.mu == 0.5
     cfg = compose_config(["variant=mu1e6"])
-    assert cfg.mu == 1e-6 and cfg.variant.mu_switch_step is None
+    assert cfg.variant.mu == 1e-6 and cfg.variant.mu_switch_step is None
     cfg = compose_config([])
-    assert cfg.variant.name == "changeable" and cfg.mu == 1e-6 and cfg.variant.mu_switch_step == 500
-    assert compose_config(["mu=0.25"]).mu == 0.25
+    assert cfg.variant.name == "changeable" and cfg.variant.mu == 1e-6 and cfg.variant.mu_switch_step == 500
+    # mu=X is a constant mu, whatever the variant; it takes Table 2's name where it is one of its columns
+    for override, name in (("mu=0.5", "mu05"), ("mu=0", "dqn"), ("mu=1e-6", "mu1e6"), ("mu=0.25", "mu0.25")):
+        for variant in ([], ["variant=changeable"]):
+            v = compose_config([override, *variant]).variant
+            assert (v.name, v.mu, v.mu_switch_step) == (name, float(override[3:]), None), (override, variant)
+    v = compose_config(["variant.mu=0.5"]).variant  # the changeable schedule from another start
+    assert (v.name, v.mu, v.mu_switch_step) == ("changeable", 0.5, 500)
+    for mu in ("-3", "nan", "2"):
+        with pytest.raises(ConfigError, match=r"^mu="):
+            validate(compose_config([f"mu={mu}"]))
+
+
+def test_a_run_likely_to_use_its_whole_budget_says_so():
+    from dqn_patrol.train import budget_note
+
+    note = budget_note(compose_config(["mu=0.5"]))
+    assert note and "mu = 0.5 > 1 - agent.gamma = 0.1" in note and "up to 2,000,000 env steps" in note
+    assert "train.max_env_steps=5000" in (budget_note(compose_config(["mu=0.5", "train.max_env_steps=5000"])) or "")
+    for quiet in ([], ["mu=0"], ["mu=0.1"], ["mu=0.5", "train.stop_on_loop=false"], ["mu=0.5", "agent.gamma=0.2"]):
+        assert budget_note(compose_config(quiet)) is None, quiet
+
+
+def test_the_run_dir_is_named_by_the_command():
+    assert default_run_dir([]) == Path("outputs/changeable/seed0")
+    assert default_run_dir(["mu=0.5"]) == Path("outputs/mu05/seed0")
+    assert default_run_dir(["seed=3", "agent.lr=0.001", "mu=0.25"]) == Path("outputs/mu0.25/agent.lr=0.001/seed3")
+    # how a run is shown or saved does not move it: the same run continues
+    assert default_run_dir(["train.progress=false", "train.checkpoint_every_s=5"]) == Path("outputs/changeable/seed0")
+    assert default_run_dir(["env.map=maps/my map.txt"]) == Path("outputs/changeable/env.map=maps_my map.txt/seed0")
 
 
 def test_changeable_mu_switches_to_zero_in_the_env(tmp_path):
@@ -106,8 +137,8 @@ def test_same_seed_same_run_different_seed_different_run(tmp_path):
 def test_learning_default_changeable_run_patrols_ring30(tmp_path):
     """The issue's learning test: `python -m dqn_patrol.train` as it is, the greedy policy completes the loop."""
     (m,) = train(compose_config(["train.progress=false"]), tmp_path / "learn")
-    assert m["eval_loop_completed"], m
-    assert m["eval_collisions"] == 0 and m["eval_segments_reached"] == 16
+    assert m["greedy_loop_completed"], m
+    assert m["greedy_collisions"] == 0 and m["greedy_segments_reached"] == 16
     assert m["stop_reason"] == "greedy_loop_completed"
 
 
@@ -115,9 +146,10 @@ def test_learning_default_changeable_run_patrols_ring30(tmp_path):
 def test_learning_on_an_unseen_small_map(tmp_path, write_map):
     path = write_map(SMALL_RING)
     (m,) = train(compose_config([f"env.map={path}", "env.segments=6", "train.progress=false"]), tmp_path / "small")
-    assert m["eval_loop_completed"], m
+    assert m["greedy_loop_completed"], m
 
 
+@pytest.mark.slow  # the maths against autograd is checked in-process by tests/test_learner.py
 def test_autograd_learner_follows_the_hand_path_from_the_cli(tmp_path):
     """`agent.autograd=true` trains with torch.autograd + torch.optim: the first learning steps' losses equal the
     hand path's to float32 rounding (later the runs drift apart, as any two float32 implementations do)."""

@@ -16,7 +16,7 @@ def pick_route_run(jobs: Sequence[Job]) -> Job | None:
     runs.sort(
         key=lambda j: (
             j.group != "changeable",
-            not j.value("eval_loop_completed"),
+            not j.value("greedy_loop_completed"),
             j.seed if j.seed is not None else 1 << 30,
         )
     )
@@ -41,5 +41,5 @@ def draw_route(jobs: Sequence[Job], out: Path, sweep: Path) -> str:
     except RuntimeError as err:  # torch: a checkpoint of an older network shape than this code builds
         why = " ".join(str(err).split())[:200]
         return f"not drawn: the checkpoint of `{relative(run.path, sweep)}` does not fit this code ({why})"
-    done = "completed the loop" if summary["loop_completed"] else f"stopped ({summary['end']})"
+    done = "completed the loop" if summary["greedy_loop_completed"] else f"stopped ({summary['end']})"
     return f"the greedy patrol of `{relative(run.path, sweep)}` (seed {run.seed}), which {done}"

@@ -1,4 +1,5 @@
-"""Statistics, as pure functions of arrays: seeded percentile-bootstrap intervals and per-column quantiles."""
+"""Statistics, as pure functions of arrays: seeded percentile-bootstrap intervals, per-column quantiles and the
+exact (Clopper-Pearson) interval of a proportion."""
 
 from __future__ import annotations
 
@@ -65,3 +66,27 @@ def column_quantiles(mat: np.ndarray, qs: Sequence[float]) -> list[np.ndarray]:
         frac = pos - lo
         out.append(srt[lo, cols] * (1 - frac) + srt[hi, cols] * frac)
     return out
+
+
+def _binom_tail(k: int, n: int, p: float, upper: bool) -> float:
+    """P(X >= k) (upper) or P(X <= k) for X ~ Binomial(n, p)."""
+    ks = range(k, n + 1) if upper else range(k + 1)
+    return sum(math.comb(n, i) * p**i * (1 - p) ** (n - i) for i in ks)
+
+
+def clopper_pearson(k: int, n: int, level: float = 0.95) -> tuple[float, float]:
+    """The exact binomial interval for k successes in n trials (by bisection on the binomial tails)."""
+    alpha = 1 - level
+
+    def solve(f: object, lo: float = 0.0, hi: float = 1.0) -> float:
+        for _ in range(100):
+            mid = (lo + hi) / 2
+            if f(mid):  # type: ignore[operator]
+                hi = mid
+            else:
+                lo = mid
+        return (lo + hi) / 2
+
+    low = 0.0 if k == 0 else solve(lambda p: _binom_tail(k, n, p, upper=True) >= alpha / 2)
+    high = 1.0 if k == n else solve(lambda p: _binom_tail(k, n, p, upper=False) <= alpha / 2)
+    return low, high

@@ -36,7 +36,7 @@ TABLE_METRICS = (
     Metric("loss_at_convergence", "Loss at convergence", "loss", _g),
     Metric("final_loss", "Final loss (last 100 steps)", None, _g),
     Metric("first_greedy_loop_learn_step", "Learning steps to first greedy loop", None, _f(0)),
-    Metric("eval_loop_completed", "Greedy loop-completion rate", None, _pct),
+    Metric("greedy_loop_completed", "Greedy loop-completion rate", None, _pct),
 )
 
 

@@ -10,7 +10,8 @@ schedule happen for all at the same step. A seed stops on its own budget, on a c
 Files. A single run writes into its run dir; a batch writes seed s into ``run_dir/seed{s}``: ``metrics.json``,
 ``losses.npy``, ``tb/`` and a finished ``checkpoint.pt``. ``train.checkpoint_every=N`` saves the whole batch
 (every seed still training) into ``run_dir/checkpoint.pt`` every N env steps; the same command on the same run
-dir resumes it exactly, reporting the seeds that finished.
+dir resumes it exactly, reporting the seeds that finished; ``train.checkpoint_every_s`` (default 60) saves by wall
+time, and SIGINT / SIGTERM save at the next env step and stop (:class:`Interrupted`).
 
 Times. While n seeds train, each is charged 1/n of every wall second; its ``operation_time_s`` is its charge.
 """
@@ -18,7 +19,9 @@ Times. While n seeds train, each is charged 1/n of every wall second; its ``oper
 from __future__ import annotations
 
 import dataclasses
-import sys
+import logging
+import signal
+import threading
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -27,7 +30,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from dqn_patrol.config import Config, validate
+from dqn_patrol.config import Config, settle, validate
 from dqn_patrol.dqn.learner import flush_denormals, make_learner
 from dqn_patrol.dqn.network import QNetwork
 from dqn_patrol.dqn.replay import ReplayMemory
@@ -49,6 +52,7 @@ from dqn_patrol.run.resume import CHECKPOINT, CHECKPOINT_FORMAT, config_dict, id
 from dqn_patrol.schedule import mu_at, per_beta
 from dqn_patrol.vector_env import PatrolRingVectorEnv, SingleEnvRows, env_rows
 
+log = logging.getLogger(__name__)  # the CLI writes it to stderr and train.log
 DIVERGED = "loss_not_finite"  # a stop that writes no results and fails the run at its end
 FAILED = "failed.json"  # a diverged seed's reason, for the sweep's aggregation
 
@@ -57,11 +61,23 @@ class TrainingError(RuntimeError):
     """A fault during training (a loss that is no longer finite)."""
 
 
+class Interrupted(Exception):
+    """SIGINT or SIGTERM stopped the run after its state was saved: the same command continues it exactly."""
+
+    def __init__(self, signum: int, run_dir: Path, env_steps: int) -> None:
+        self.signum, self.run_dir, self.env_steps = signum, run_dir, env_steps
+        name = signal.Signals(signum).name
+        super().__init__(
+            f"interrupted ({name}) at env step {env_steps}: saved in {run_dir / CHECKPOINT}; "
+            "run the same command to continue"
+        )
+
+
 def make_env(cfg: Config) -> PatrolRingEnv:
     e = cfg.env
     return PatrolRingEnv(
         map=e.map,
-        mu=cfg.mu,
+        mu=settle(cfg).variant.mu,
         segments=e.segments,
         observation=e.observation,
         actions=e.actions,
@@ -96,12 +112,14 @@ class Seed:
     progress: Progress = field(default_factory=Progress)
     writer: Any = None
     charged: float = 0.0  # wall seconds charged up to the last change of the active set
+    greedy_segments: int = 0  # the most segments a greedy patrol has reached (shown by the progress bar)
 
 
 class Training:
     """K runs of Algorithm 1 in lockstep; :meth:`run` trains (or resumes) them and returns each seed's metrics."""
 
     def __init__(self, cfg: Config, run_dir: Path) -> None:
+        cfg = settle(cfg)  # a constant mu=X becomes a variant of its own (config.settle)
         validate(cfg)
         self.cfg, self.run_dir = cfg, run_dir
         k = cfg.train.num_seeds
@@ -130,6 +148,8 @@ class Training:
         self.results: dict[int, dict[str, Any]] = {}
         self.failures: list[str] = []
         self.phase_start = 0.0
+        self.interrupted: int | None = None  # the signal that asked the run to save and stop
+        self.saved_at = 0.0  # perf_counter of the last checkpoint (train.checkpoint_every_s)
         self.envs: PatrolRingVectorEnv | SingleEnvRows
 
     # ------------------------------------------------------------------------------------ start and resume
@@ -165,7 +185,7 @@ class Training:
         return restored
 
     def _report_finished(self, seed: Seed, state: dict[str, Any]) -> None:
-        print(f"run already finished: {seed.run_dir} (delete {CHECKPOINT} to train again)", file=sys.stderr)
+        log.warning(f"run already finished: {seed.run_dir} (delete {CHECKPOINT} to train again)")
         try:
             result: dict[str, Any] = dict(state["metrics"])
             losses = list(state["seeds"][str(seed.cfg.seed)]["progress"]["losses"])
@@ -175,7 +195,7 @@ class Training:
             ) from None
         if not results_match(seed.run_dir, losses, result):
             if (seed.run_dir / METRICS).exists() or (seed.run_dir / LOSSES).exists():
-                print(f"{seed.run_dir}: {METRICS} or {LOSSES} differ from the checkpoint; rewritten", file=sys.stderr)
+                log.warning(f"{seed.run_dir}: {METRICS} or {LOSSES} differ from the checkpoint; rewritten")
             write_results(seed.run_dir, losses, result)
         self.results[seed.cfg.seed] = result
 
@@ -218,6 +238,7 @@ class Training:
         for seed in self.active:
             seed.writer.flush()  # every point up to the checkpoint is on disk: a resumed run re-logs only later ones
         save_checkpoint(self.run_dir / CHECKPOINT, state)
+        self.saved_at = time.perf_counter()
 
     # ------------------------------------------------------------------------------------------ the run
 
@@ -239,28 +260,33 @@ class Training:
                 self._restore(row, seed, restored[seed.cfg.seed])
                 purge = self.learner.learn_steps + 1  # drop what a killed run logged after its last checkpoint
             elif tb.exists() and any(tb.iterdir()):
-                print(
+                log.warning(
                     f"{seed.run_dir}: an earlier run left no checkpoint; starting again from scratch "
-                    "(its TensorBoard curves are hidden; train.checkpoint_every=N makes a run resumable)",
-                    file=sys.stderr,
+                    "(its TensorBoard curves are hidden)"
                 )
                 purge = 0
             if purge is not None:
                 compact_events(tb, purge)
             seed.writer = SummaryWriter(str(tb))
         if restored:
-            print(f"resuming {self.run_dir} at env step {self.env_steps}", file=sys.stderr)
+            log.warning(f"resuming {self.run_dir} at env step {self.env_steps}")
         bar = self._progress_bar()
+        handlers = self._catch_signals()
         try:  # a diverging network overflows: its loss reports it with the learning step
             with flush_denormals(), np.errstate(over="ignore", invalid="ignore"):
                 self._loop(bar, fresh=not restored)
         finally:
+            for signum, handler in handlers.items():
+                signal.signal(signum, handler)
             for seed in self.active:
                 seed.writer.close()
             if bar is not None:
                 bar.close()
         if self.failures:
-            kept = f", the last checkpoint in {self.run_dir} is kept" if self.cfg.train.checkpoint_every else ""
+            t = self.cfg.train
+            kept = (
+                f", the last checkpoint in {self.run_dir} is kept" if t.checkpoint_every or t.checkpoint_every_s else ""
+            )
             if len(self.seeds) == 1:
                 raise TrainingError(f"{self.failures[0]}; stopped{kept} (try a smaller agent.lr)")
             others = f"the other seeds are in {self.run_dir}" if len(self.failures) < len(self.seeds) else "none left"
@@ -282,13 +308,13 @@ class Training:
         if fresh:
             for seed in self.active:
                 seed.env.reset()  # s_1: the first segment's start (section 3.2)
-                seed.progress.in_episode = True
         envs = self.envs = env_rows([s.env for s in self.active])
-        envs.mu = mu = mu_at(self.learner.learn_steps, cfg.mu, cfg.variant.mu_switch_step)
+        envs.mu = mu = mu_at(self.learner.learn_steps, cfg.variant.mu, cfg.variant.mu_switch_step)
         obs = envs.observe()
         returns = np.array([s.progress.episode_return for s in self.active])  # each seed's episode return so far
         self.phase_start = time.perf_counter()
-        if t.checkpoint_every and fresh:
+        self.saved_at = time.perf_counter()
+        if (t.checkpoint_every or t.checkpoint_every_s) and fresh:
             self.save()  # a run killed before its first checkpoint can then resume too
         while self.active:
             seeds = self.active
@@ -321,7 +347,7 @@ class Training:
                     if not np.isfinite(losses).all():
                         stops.update(dict.fromkeys(np.flatnonzero(~np.isfinite(losses)).tolist(), DIVERGED))
                     steps = self.learner.learn_steps
-                    new_mu = mu_at(steps, cfg.mu, cfg.variant.mu_switch_step)
+                    new_mu = mu_at(steps, cfg.variant.mu, cfg.variant.mu_switch_step)
                     if new_mu != mu:
                         mu = envs.mu = new_mu
                     segments = envs.segment.tolist()
@@ -345,13 +371,15 @@ class Training:
                         stops[j] = "max_episodes"
                     else:
                         resets.append(j)
-                        p.in_episode = True
                         returns[j] = 0.0
                 if resets:
                     obs[resets] = envs.reset(resets)  # s_1 of those seeds' next episodes
-                if bar is not None and self.env_steps % 100 == 0:
-                    bar.update(100)
-                if t.checkpoint_every and self.env_steps % t.checkpoint_every == 0:
+                if self.env_steps % 100 == 0:
+                    if bar is not None:
+                        self._show(bar)
+                    if t.checkpoint_every_s and time.perf_counter() - self.saved_at >= t.checkpoint_every_s:
+                        break
+                if self.interrupted is not None or (t.checkpoint_every and self.env_steps % t.checkpoint_every == 0):
                     break
             for j, seed in enumerate(seeds):  # the counters kept in arrays, for a stop or a checkpoint
                 p = seed.progress
@@ -364,8 +392,24 @@ class Training:
             obs, returns = obs[keep], returns[keep]
             if stops:
                 self._stop(stops)
-            if self.active and t.checkpoint_every and self.env_steps % t.checkpoint_every == 0:
+            if self.active and self.interrupted is not None:
                 self.save()
+                raise Interrupted(self.interrupted, self.run_dir, self.env_steps)
+            timed = t.checkpoint_every_s and time.perf_counter() - self.saved_at >= t.checkpoint_every_s
+            if self.active and (timed or (t.checkpoint_every and self.env_steps % t.checkpoint_every == 0)):
+                self.save()
+
+    def _catch_signals(self) -> dict[int, Any]:
+        """SIGINT and SIGTERM ask the loop to save at the next env step and stop; a second one stops at once."""
+        if threading.current_thread() is not threading.main_thread():
+            return {}  # signals reach the main thread only
+
+        def ask(signum: int, frame: Any) -> None:
+            if self.interrupted is not None:
+                raise KeyboardInterrupt  # asked twice: stop without saving
+            self.interrupted = signum
+
+        return {signum: signal.signal(signum, ask) for signum in (signal.SIGINT, signal.SIGTERM)}
 
     def _charge(self, seed: Seed, now: float) -> float:
         return seed.charged + (now - self.phase_start) / len(self.active)
@@ -376,6 +420,7 @@ class Training:
         if p.first_greedy_loop_learn_step is not None:
             return True
         result = greedy_patrol(seed.eval_env, self.learner.policy(row))
+        seed.greedy_segments = max(seed.greedy_segments, result.segments_reached)
         if result.completed:
             p.first_greedy_loop_learn_step = self.learner.learn_steps
             p.first_greedy_loop_env_step = p.env_steps
@@ -402,7 +447,7 @@ class Training:
             p.stop_reason, p.elapsed_s = reason, seed.charged
             self.envs.write_state(j, seed.env)  # the env as the single run leaves it
             final = greedy_patrol(seed.eval_env, self.learner.policy(j))
-            result = metrics(seed.cfg, p, self.learner.learn_steps, final, self.obs_dim)
+            result = metrics(seed.cfg, p, self.learner.learn_steps, final, self.obs_dim, seed.env.num_segments)
             # Order matters for a kill at any moment: the checkpoint marked finished (holding the metrics) first,
             # then the loss curve and metrics.json, each atomic; a rerun rewrites whichever is missing.
             state = {
@@ -431,7 +476,19 @@ class Training:
 
         k = len(self.active)
         desc = "train" if k == 1 else f"train x{k}"
+        # The bar counts env steps against max_env_steps where it is set. A run that stops at its first greedy
+        # loop has no known end: the bar then shows the count and the rate, and how far the greedy patrol gets.
         return tqdm(total=self.cfg.train.max_env_steps, initial=self.env_steps, unit="step", desc=desc)
+
+    def _show(self, bar: Any) -> None:
+        bar.update(100)
+        if self.env_steps % 1000 == 0:
+            segments = self.seeds[0].env.num_segments
+            best = max(s.greedy_segments for s in self.active)
+            done = len(self.seeds) - len(self.active)
+            finished = f"seeds done {done}/{len(self.seeds)}, " if len(self.seeds) > 1 else ""
+            episode = max(s.progress.episode for s in self.active)
+            bar.set_postfix_str(f"{finished}episode {episode}, greedy patrol best {best}/{segments} segments")
 
 
 def train(cfg: Config, run_dir: Path) -> list[dict[str, Any]]:

@@ -31,11 +31,10 @@ class Progress:
 
     episode: int = 0
     env_steps: int = 0
-    in_episode: bool = False
     episode_return: float = 0.0
     episode_length: int = 0
-    train_loops: int = 0  # times the training run got round the loop
-    first_train_loop_learn_step: int | None = None
+    exploring_loops: int = 0  # times the epsilon-greedy training run got round the loop (not the success measure)
+    first_exploring_loop_learn_step: int | None = None
     first_greedy_loop_learn_step: int | None = None
     first_greedy_loop_env_step: int | None = None
     first_greedy_loop_time_s: float | None = None
@@ -46,15 +45,14 @@ class Progress:
 
     def end_episode(self, loop_completed: bool, learn_steps: int) -> None:
         p, w = self, self.window
-        p.in_episode = False
         p.episode += 1
         w["ret"] += p.episode_return
         w["len"] += p.episode_length
         w["eps"] += 1
         if loop_completed:
-            p.train_loops += 1
-            if p.first_train_loop_learn_step is None:
-                p.first_train_loop_learn_step = learn_steps
+            p.exploring_loops += 1
+            if p.first_exploring_loop_learn_step is None:
+                p.first_exploring_loop_learn_step = learn_steps
 
 
 def log_learn(writer: Any, p: Progress, loss: float, step: int, cfg: Config, mu: float, segment: int) -> None:
@@ -75,34 +73,38 @@ def log_learn(writer: Any, p: Progress, loss: float, step: int, cfg: Config, mu:
     p.window = empty_window()
 
 
-def metrics(cfg: Config, p: Progress, learn_steps: int, final: PatrolResult, obs_dim: int) -> dict[str, Any]:
-    """``metrics.json`` of a seed (``cfg.seed``) whose final greedy patrol is ``final``."""
+def metrics(
+    cfg: Config, p: Progress, learn_steps: int, final: PatrolResult, obs_dim: int, segments: int
+) -> dict[str, Any]:
+    """``metrics.json`` of a seed (``cfg.seed``) whose final greedy patrol is ``final``; docs/outputs.md has each field.
+
+    ``segments`` is the env's: a map with N waypoints has N + 1 (the last back to S), whatever ``env.segments`` says.
+    """
     window = p.losses[-FINAL_LOSS_WINDOW:]
     losses = np.asarray(p.losses)
     converged = convergence_step(losses)  # Table 2's "convergence steps", read off the loss curve
     return {
         "seed": cfg.seed,
         "variant": cfg.variant.name,
-        "mu": cfg.mu,
+        "mu": cfg.variant.mu,
         "mu_switch_step": cfg.variant.mu_switch_step,
         "map": cfg.env.map,
-        "segments": cfg.env.segments,
+        "segments": segments,
         "observation": cfg.env.observation,
         "operation_time_s": round(p.elapsed_s, 3),
         "total_training_steps": learn_steps,
         "final_loss": float(np.mean(window)) if window else None,
         "convergence_step": converged,
         "loss_at_convergence": loss_at_convergence(losses, converged),
-        "loop_completed": p.train_loops > 0,
-        "train_loops": p.train_loops,
-        "eval_loop_completed": final.completed,
-        "eval_path_length": final.steps,
-        "eval_collisions": final.collisions,
-        "eval_segments_reached": final.segments_reached,
-        "eval_end": final.reason,
+        "exploring_loops": p.exploring_loops,
+        "greedy_loop_completed": final.completed,
+        "greedy_path_length": final.steps,
+        "greedy_collisions": final.collisions,
+        "greedy_segments_reached": final.segments_reached,
+        "greedy_end": final.reason,
         "env_steps": p.env_steps,
         "episodes": p.episode,
-        "first_train_loop_learn_step": p.first_train_loop_learn_step,
+        "first_exploring_loop_learn_step": p.first_exploring_loop_learn_step,
         "first_greedy_loop_learn_step": p.first_greedy_loop_learn_step,
         "first_greedy_loop_env_step": p.first_greedy_loop_env_step,
         "first_greedy_loop_time_s": p.first_greedy_loop_time_s,

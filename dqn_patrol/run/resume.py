@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import functools
 import hashlib
-import sys
+import logging
 from pathlib import Path
 from typing import Any
 
@@ -15,8 +15,13 @@ from dqn_patrol.run.checkpoint import CheckpointError, load_checkpoint
 
 CHECKPOINT = "checkpoint.pt"
 # 3: one loop for K seeds; a checkpoint holds {seed: state}, the replay rows with their flags and priorities.
-CHECKPOINT_FORMAT = 3
-RESUME_FREE_KEYS = ("train.progress",)  # changes how a run is shown, not what it computes (device does: the learner)
+# 4: the counters say whose loops they count (exploring_loops); a constant mu is a variant of its own.
+CHECKPOINT_FORMAT = 4
+# How a run is shown and how often it is saved, not what it computes (device does change it: the learner).
+RESUME_FREE_KEYS = ("train.progress", "train.checkpoint_every", "train.checkpoint_every_s")
+
+
+BUDGET_KEYS = ("train.max_env_steps=", "train.max_episodes=", "train.stop_on_loop=")
 
 
 def config_dict(cfg: Config) -> dict[str, Any]:
@@ -65,10 +70,9 @@ def check_identity(saved: dict[str, str] | None, cfg: Config, path: Path) -> Non
             "use a new run dir"
         )
     if saved.get("code") != now["code"]:
-        print(
+        logging.getLogger(__name__).warning(
             f"warning: {path} was written by other dqn_patrol code (the package's sources changed since); "
-            "its numbers may not be this code's",
-            file=sys.stderr,
+            "its numbers may not be this code's"
         )
 
 
@@ -81,6 +85,12 @@ def read_checkpoint(path: Path, cfg: Config, run_dir: Path) -> dict[str, Any]:
             "by another version of dqn_patrol; delete its run dir (or use a new one) to train again"
         )
     mismatch = config_mismatch(state.get("config", {}), config_dict(cfg))
+    if mismatch and state.get("finished") and mismatch.startswith(BUDGET_KEYS):
+        raise ConfigError(
+            f"{mismatch}: {run_dir} holds a finished run, which cannot go on with another budget (a finished "
+            "run keeps no replay memory, and the same seed with the larger budget from the start is the same run "
+            "until the old budget ends); train it with the new budget in a new run dir"
+        )
     if mismatch:
         raise ConfigError(f"{mismatch}: {run_dir} holds a run with another config; use a new run dir")
     if not isinstance(state.get("seeds"), dict):

@@ -30,6 +30,7 @@ SECTIONS = (
     "## 5. TensorBoard logging cost",
     "## 6. Replay memory footprint",
     "## 7. Cost of each DQN extension per learning step",
+    "## 8. Periodic checkpoints",
 )
 
 

@@ -4,7 +4,17 @@ from __future__ import annotations
 
 from typing import Any
 
-from experiments.bench import batched, env_alone, extensions, footprint, logcost, machine, profiling, throughput
+from experiments.bench import (
+    batched,
+    checkpoints,
+    env_alone,
+    extensions,
+    footprint,
+    logcost,
+    machine,
+    profiling,
+    throughput,
+)
 from experiments.bench.common import BATCHED_GOAL, GOAL_K, SINGLE_GOAL, goal_verdict
 
 
@@ -36,6 +46,7 @@ SECTION_LINES = (
     logcost.lines,
     footprint.lines,
     extensions.lines,
+    checkpoints.lines,
 )
 
 

@@ -14,7 +14,8 @@ module here:
 5. the TensorBoard logging cost (``logcost.py``);
 6. the replay memory footprint (``footprint.py``);
 7. the cost of each DQN extension per learning step, and the hand learner against autograd (``extensions.py``,
-   on the loop's learning step outside the loop: ``learnstep.py``).
+   on the loop's learning step outside the loop: ``learnstep.py``);
+8. what the periodic checkpoint costs (``checkpoints.py``).
 
 Every run is a fresh process (or, in-process, a fresh ``Training``) in a temporary directory, deleted after.
 ``--quick`` is a smoke mode (tiny budgets, one repeat) for tests; its numbers mean nothing.
@@ -32,6 +33,7 @@ from typing import Any
 
 from experiments.bench.breakdown import batched_breakdown
 from experiments.bench.ceiling import arithmetic_ceiling
+from experiments.bench.checkpoints import checkpoint_cost
 from experiments.bench.common import FULL, HERE, QUICK, SECTIONS, Budget, log
 from experiments.bench.env_alone import env_ceiling
 from experiments.bench.extensions import extension_costs
@@ -70,6 +72,7 @@ def measure(budget: Budget, quick: bool) -> dict[str, Any]:
         res["log_point"] = log_point_cost(200 if quick else 2000, tmp)
         res["log_ab"] = logging_ab(budget, tmp)
         res["extensions"] = extension_costs(budget)
+        res["checkpoints"] = checkpoint_cost(budget, tmp)
     res["replay"] = replay_footprint(budget)
     res["load_end"] = loadavg()
     return res

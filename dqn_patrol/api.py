@@ -1,0 +1,129 @@
+"""The Python API: ``dqn_patrol.train``, ``dqn_patrol.load_policy`` and ``dqn_patrol.evaluate``.
+
+``train`` runs what ``python -m dqn_patrol.train OVERRIDES`` runs, into the same run dir unless told another,
+and returns the run's directory and metrics; a bad override raises :class:`~dqn_patrol.config.ConfigError`
+with the CLI's one-line message.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from dqn_patrol.config import (
+    Config,
+    ConfigError,
+    compose_config,
+    default_run_dir,
+    describe_config_error,
+    describe_mu,
+    settle,
+    validate,
+)
+
+log = logging.getLogger("dqn_patrol")
+
+
+@dataclass
+class Run:
+    """One seed's run dir and its ``metrics.json`` (docs/outputs.md)."""
+
+    run_dir: Path
+    metrics: dict[str, Any]
+
+
+@dataclass
+class Result:
+    """What :func:`train` trained: the run dir, and one :class:`Run` per seed (one for ``train.num_seeds=1``)."""
+
+    run_dir: Path
+    runs: list[Run] = field(default_factory=list)
+
+    @property
+    def metrics(self) -> dict[str, Any]:
+        """The metrics of a single-seed run (``runs[k].metrics`` for seed k of a batch)."""
+        if len(self.runs) != 1:
+            raise ValueError(f"{self.run_dir} holds {len(self.runs)} seeds: use .runs[k].metrics")
+        return self.runs[0].metrics
+
+
+def start_line(cfg: Config, run_dir: Path) -> str:
+    k = cfg.train.num_seeds
+    seeds = f"seed {cfg.seed}" if k == 1 else f"seeds {cfg.seed}..{cfg.seed + k - 1} in lockstep"
+    algo = "" if cfg.algo == "dqn" else f", algo {cfg.algo}"
+    from dqn_patrol.run.loop import make_env
+
+    env = make_env(cfg)
+    return (
+        f"{cfg.variant.name}: {describe_mu(cfg)}{algo}, {seeds}, {cfg.env.map} with {env.num_segments} segments; "
+        f"run dir {run_dir}"
+    )
+
+
+def budget_note(cfg: Config) -> str | None:
+    """A word before a run that is expected to use its whole budget: a bonus large enough to make loitering pay."""
+    a, t, v = cfg.agent, cfg.train, cfg.variant
+    # Staying on safe cells forever is worth mu / (1 - gamma), a target +1 (docs/reproduction.md); 1 - 0.9 is 0.0999...
+    threshold = round(1.0 - a.gamma, 12)
+    if v.mu_switch_step is not None or v.mu <= threshold or not t.stop_on_loop:
+        return None
+    steps = t.max_episodes * cfg.env.max_episode_steps
+    budget = f"train.max_env_steps={t.max_env_steps}" if t.max_env_steps else f"train.max_episodes={t.max_episodes}"
+    cap = "" if t.max_env_steps else f" (up to {steps:,} env steps; train.max_env_steps=N caps it)"
+    return (
+        f"note: mu = {v.mu:g} > 1 - agent.gamma = {threshold:g}: loitering on safe cells pays more than the targets, "
+        f"so the greedy patrol seldom completes the loop and this run will likely use its whole budget, {budget}{cap}"
+    )
+
+
+def end_line(cfg: Config, metrics: dict[str, Any]) -> str:
+    done = "completed" if metrics["greedy_loop_completed"] else "did NOT complete"
+    return (
+        f"{metrics['variant']}{'' if cfg.algo == 'dqn' else f' ({cfg.algo})'} seed {metrics['seed']}: "
+        f"greedy patrol {done} the loop; "
+        f"{metrics['total_training_steps']} learning steps, {metrics['env_steps']} env steps, "
+        f"{metrics['operation_time_s']:.1f} s, final loss {metrics['final_loss']}"
+    )
+
+
+def train(overrides: Sequence[str] = (), run_dir: str | Path | None = None, progress: bool = False) -> Result:
+    """Train (or continue, or report) the run of ``overrides`` in ``run_dir`` (default: the CLI's run dir).
+
+    >>> result = dqn_patrol.train(["variant=dqn", "train.max_env_steps=2000"], run_dir="runs/quick")
+    >>> result.metrics["greedy_loop_completed"], result.run_dir
+    """
+    from dqn_patrol.run.loop import train as train_loop
+
+    overrides = [*overrides, f"train.progress={str(progress).lower()}"]
+    try:
+        cfg = settle(compose_config(overrides))
+        path = Path(run_dir) if run_dir is not None else default_run_dir(overrides)
+    except ConfigError:
+        raise
+    except Exception as err:  # Hydra and OmegaConf raise many types for a bad override
+        raise ConfigError(describe_config_error(err)) from None
+    validate(cfg)
+    path.mkdir(parents=True, exist_ok=True)
+    handler = logging.FileHandler(path / "train.log")  # what the CLI's train.log holds, also from here
+    handler.setFormatter(logging.Formatter("[%(asctime)s] %(message)s"))
+    level = log.level
+    log.addHandler(handler)
+    log.setLevel(logging.INFO)
+    try:
+        log.info(start_line(cfg, path))
+        note = budget_note(cfg)
+        if note:
+            log.warning(note)
+        runs = train_loop(cfg, path)
+        for metrics in runs:
+            log.info(end_line(cfg, metrics))
+    finally:
+        log.removeHandler(handler)
+        log.setLevel(level)
+        handler.close()
+    k = cfg.train.num_seeds
+    dirs = [path] if k == 1 else [path / f"seed{cfg.seed + j}" for j in range(k)]
+    return Result(path, [Run(d, m) for d, m in zip(dirs, runs, strict=True)])
