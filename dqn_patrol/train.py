@@ -80,7 +80,9 @@ def main(dcfg: DictConfig) -> None:
         sys.exit(2)
     for metrics in runs:
         say(end_line(cfg, metrics))
-    say(f"results in {run_dir}: metrics.json, losses.npy, tb/ (make tensorboard LOGDIR={run_dir})")
+    k = cfg.train.num_seeds
+    where = run_dir if k == 1 else run_dir / f"seed{{{cfg.seed}..{cfg.seed + k - 1}}}"
+    say(f"results in {where}: metrics.json, losses.npy, tb/ (make tensorboard LOGDIR={run_dir})")
 
 
 def sweep_checks(overrides: list[str]) -> list[list[str]]:
