@@ -7,7 +7,7 @@ SEEDS    ?= 10
 LAUNCHER ?= joblib
 BATCHED  ?= 1
 
-.PHONY: install train test test-all lint tensorboard table2 extensions faults bench clean
+.PHONY: install train test test-all lint tensorboard table2 extensions study faults bench clean
 
 install: $(STAMP)
 
@@ -53,6 +53,12 @@ extensions: install
 		train.num_seeds=$(EXT_SEEDS) train.max_env_steps=60000 train.progress=false hydra/launcher=joblib \
 		'hydra.sweep.dir=$(EXT_SWEEP)' 'hydra.sweep.subdir=$${algo}'; \
 	status=$$?; $(PY) -m dqn_patrol.analysis.extensions $(EXT_SWEEP) --out $(EXT_OUT) && exit $$status
+
+# The study (experiments/study.py): parts A-E, 20 seeds a cell, two cells at a time; restartable (finished cells
+# are reported, not retrained). Only the full study writes experiments/study/; STUDY_ARGS="--seeds 2" is a quick one.
+STUDY_ARGS ?=
+study: install
+	$(PY) -m experiments.study $(STUDY_ARGS)
 
 # 200 runs with faults injected (SIGKILL, a corrupted checkpoint, a full disk), rerun until complete:
 # experiments/faults.txt. The full-disk fault needs root (a tmpfs mount); without it those jobs are killed instead.

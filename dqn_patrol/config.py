@@ -19,8 +19,10 @@ from dqn_patrol.dqn.losses import LOSSES
 from dqn_patrol.dqn.optim import OPTIMIZERS
 from dqn_patrol.env import MAX_OBSTACLES, OBSERVATIONS
 from dqn_patrol.maps import BUILTIN_MAPS
+from dqn_patrol.reward import SHAPINGS
 
 VARIANTS = ("dqn", "mu05", "mu1e6", "changeable")
+INITS = ("torch", "tutorial")  # agent.init
 CONF_DIR = Path(__file__).resolve().parent.parent / "conf"
 # The presets of conf/algo/ (a new file is a new preset everywhere: the bench, the tests), plain DQN first.
 ALGOS = tuple(sorted((p.stem for p in (CONF_DIR / "algo").glob("*.yaml")), key=lambda name: (name != "dqn", name)))
@@ -64,6 +66,14 @@ class EnvConfig:
 
 
 @dataclass
+class RewardConfig:
+    shaping: str = "none"
+    """none: eq. (7) with its bonus mu. potential: eq. (7) at mu = 0 plus gamma Phi(s') - Phi(s) with
+    Phi(s) = mu [s is a bonus cell] (Ng, Harada and Russell 1999: the optimal policy is mu = 0's); progress: the
+    same with Phi(s) = mu gamma^d(s), d the walking distance to the target. Phi(s') = 0 at a real terminal."""
+
+
+@dataclass
 class AgentConfig:
     lr: float = 0.01
     """Learning rate alpha (Table 1)."""
@@ -85,6 +95,11 @@ class AgentConfig:
     """Hidden layer widths of Eval_net / Target_net (our choice, the paper gives none)."""
     optimizer: str = "rmsprop"
     """rmsprop (tutorial code), adam or sgd (eq. (6))."""
+    rmsprop_init: float = 0.0
+    """RMSprop's running mean square at the start: torch.optim's 0, or 1 as the tutorial code's TF1 RMSProp."""
+    init: str = "torch"
+    """Initial weights: torch (nn.Linear's default, ours) or tutorial (weights N(0, 0.3), biases 0.1, the tutorial
+    code's TF1 initialisers)."""
     # ---- the DQN extensions (all off by default: Algorithm 1 as the paper runs it) ----
     double: bool = False
     """Double DQN (van Hasselt et al. 2016): Eval_net picks a', Target_net values it in eq. (4)."""
@@ -128,8 +143,11 @@ class TrainConfig:
     eval_every: int = 10
     """Episodes between greedy patrols that test for a completed loop."""
     log_every: int = 20
-    """Learning steps between TensorBoard points, the means over them (every step's loss is in losses.npy;
-    make bench states what a point costs)."""
+    """Learning steps between TensorBoard points of the loss, the mean over them (every step's loss is in
+    losses.npy; make bench states what a point costs)."""
+    log_stats_every: int = 200
+    """Learning steps between TensorBoard points of the episodes (reward, length: the means over them) and of
+    the schedule (epsilon, mu, segment, episode); default one Target_net period."""
     checkpoint_every: int | None = None
     """Environment steps between resumable checkpoints; null = none by env steps."""
     checkpoint_every_s: float | None = 60.0
@@ -153,6 +171,7 @@ class Config:
     device: str = "cpu"
     """cpu (the hand-written numpy update) or cuda (torch autograd); tests and determinism are on the CPU."""
     env: EnvConfig = field(default_factory=EnvConfig)
+    reward: RewardConfig = field(default_factory=RewardConfig)
     agent: AgentConfig = field(default_factory=AgentConfig)
     train: TrainConfig = field(default_factory=TrainConfig)
 
@@ -232,6 +251,8 @@ def validate(cfg: Config) -> None:
         e.map,
         "use ring30, corridor30 or the path of an existing ASCII map file",
     )
+    sh = cfg.reward.shaping
+    _check(sh in SHAPINGS, "reward.shaping", sh, f"allowed {', '.join(SHAPINGS)}")
     _check(e.observation in OBSERVATIONS, "env.observation", e.observation, f"allowed {', '.join(OBSERVATIONS)}")
     _check(e.segments >= 1, "env.segments", e.segments, "must be >= 1")
     _check(e.actions in (4, 8), "env.actions", e.actions, "allowed 4 or 8")
@@ -254,6 +275,9 @@ def validate(cfg: Config) -> None:
     _check(a.learn_start >= 0, "agent.learn_start", a.learn_start, "must be >= 0")
     _check(len(a.hidden) >= 1 and all(u >= 1 for u in a.hidden), "agent.hidden", a.hidden, "positive widths")
     _check(a.optimizer in OPTIMIZERS, "agent.optimizer", a.optimizer, f"allowed {', '.join(OPTIMIZERS)}")
+    ri = a.rmsprop_init
+    _check(_finite(ri) and 0 <= ri <= FLOAT32_MAX, "agent.rmsprop_init", ri, "must be a number >= 0 (float32)")
+    _check(a.init in INITS, "agent.init", a.init, f"allowed {', '.join(INITS)}")
     _check(a.loss in LOSSES, "agent.loss", a.loss, f"allowed {', '.join(LOSSES)}")
     hd = a.huber_delta
     _check(_finite(hd) and 0 < hd <= FLOAT32_MAX, "agent.huber_delta", hd, "must be > 0 (float32)")
@@ -271,6 +295,7 @@ def validate(cfg: Config) -> None:
     _check(t.max_env_steps is None or t.max_env_steps >= 0, "train.max_env_steps", t.max_env_steps, ">= 0 or null")
     _check(t.eval_every >= 1, "train.eval_every", t.eval_every, "must be >= 1")
     _check(t.log_every >= 1, "train.log_every", t.log_every, "must be >= 1")
+    _check(t.log_stats_every >= 1, "train.log_stats_every", t.log_stats_every, "must be >= 1")
     _check(t.num_seeds >= 1, "train.num_seeds", t.num_seeds, "must be >= 1")
     last = cfg.seed + t.num_seeds - 1
     _check(cfg.seed >= 0 and last < 2**32, "seed", cfg.seed, f"seeds seed..seed+num_seeds-1 must be in 0..{2**32 - 1}")

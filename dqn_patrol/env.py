@@ -17,7 +17,7 @@ import gymnasium as gym
 import numpy as np
 
 from dqn_patrol.maps import MOVES_4, MOVES_8, Cell, PatrolMap, build_route, crossing, legal_move, load_map
-from dqn_patrol.reward import bonus_mask, case, reward_table
+from dqn_patrol.reward import SHAPINGS, bonus_mask, case, potential, reward_table, walking_distance
 
 OBSERVATIONS = ("ptz", "coords")
 MAX_OBSTACLES = 100  # corridor30's five-wide corridor is closed long before; placing more only searches longer
@@ -153,8 +153,22 @@ class PatrolRingEnv(gym.Env[np.ndarray, np.int64]):
         map_seed: int = 0,
         obstacles: int = 12,
         render_mode: str | None = None,
+        shaping: str = "none",
+        gamma: float = 0.9,
     ) -> None:
         mu = check_mu(mu)
+        _refuse(
+            isinstance(shaping, str) and shaping in SHAPINGS,
+            "reward.shaping",
+            shaping,
+            f"allowed {', '.join(SHAPINGS)}",
+        )
+        _refuse(
+            isinstance(gamma, int | float) and not isinstance(gamma, bool) and 0.0 <= gamma <= 1.0,
+            "agent.gamma",
+            gamma,
+            "must be in [0, 1] (the discount of the shaping term)",
+        )
         _refuse(
             isinstance(map, str | os.PathLike | PatrolMap),
             "env.map",
@@ -198,6 +212,7 @@ class PatrolRingEnv(gym.Env[np.ndarray, np.int64]):
         self.pmap = map if isinstance(map, PatrolMap) else load_map(os.fspath(map), int(map_seed), int(obstacles))
         self.moves = MOVES_4 if actions == 4 else MOVES_8
         self.route = build_route(self.pmap, segments, self.moves)
+        self.shaping, self.gamma = shaping, float(gamma)
         self.mu = mu
         self.observation_kind = observation
         self.view_size = view_size
@@ -227,7 +242,9 @@ class PatrolRingEnv(gym.Env[np.ndarray, np.int64]):
     @mu.setter
     def mu(self, value: float) -> None:
         self._mu = check_mu(value)
-        self._rewards = tuple(reward_table(self._mu).tolist())  # Python floats: the step returns one
+        # With shaping, mu scales the potential instead of paying eq. (7)'s bonus.
+        base = self._mu if self.shaping == "none" else 0.0
+        self._rewards = tuple(reward_table(base).tolist())  # Python floats: the step returns one
 
     @property
     def grid(self) -> np.ndarray:
@@ -257,7 +274,7 @@ class PatrolRingEnv(gym.Env[np.ndarray, np.int64]):
 
     def _restart_patrol(self) -> None:
         if not self._canonical:  # the first start, or the first restart after a loaded state
-            self._memo: dict[int, tuple[np.ndarray, np.ndarray, dict[Cell, np.ndarray]]] = {}
+            self._memo: dict[int, tuple[np.ndarray, np.ndarray, dict[Cell, np.ndarray], np.ndarray | None]] = {}
             self._canonical = True
         self.segment = 0
         self._grid = self.pmap.grid.copy()
@@ -285,10 +302,13 @@ class PatrolRingEnv(gym.Env[np.ndarray, np.int64]):
         memo = self._memo.get(self.segment)
         if memo is None:
             pad_blocked = np.pad(self._blocked, self.view_size // 2, constant_values=0).astype(np.float32)
-            memo = self._memo[self.segment] = (bonus_mask(self._grid), pad_blocked, {})
+            bonus = bonus_mask(self._grid)
+            dist = walking_distance(self._grid, self.target, self.moves) if self.shaping == "progress" else None
+            memo = self._memo[self.segment] = (bonus, pad_blocked, {}, potential(self.shaping, bonus, dist, self.gamma))
         self._bonus: np.ndarray = memo[0]  # (H, W) bool: where eq. (7) pays mu
         self._pad_blocked: np.ndarray = memo[1]
         self._observations: dict[Cell, np.ndarray] = memo[2]
+        self._potential: np.ndarray | None = memo[3]  # (H, W) Phi / mu, or None without shaping
 
     def _advance_segment(self) -> None:
         """Section 3.2: the reached target becomes the start; block the route cell just behind it."""
@@ -329,6 +349,7 @@ class PatrolRingEnv(gym.Env[np.ndarray, np.int64]):
         if self._terminated:
             raise RuntimeError("step() after the episode terminated: call reset() first")
         self._steps += 1
+        before = self._pos
         nxt = legal_move(self._grid, self._pos, self.moves[int(action)])
         collision, reached = nxt is None, False
         if nxt is not None:
@@ -338,6 +359,10 @@ class PatrolRingEnv(gym.Env[np.ndarray, np.int64]):
             reached = nxt == self.target and (not last or self._winding != 0)
         reward = self._rewards[case(collision, reached, nxt is not None and bool(self._bonus[nxt]))]  # eq. (7)
         terminated = collision or reached
+        if self._potential is not None:  # + gamma Phi(s') - Phi(s), Phi(s') = 0 at a real terminal (Ng et al.)
+            phi0 = self._mu * float(self._potential[before])
+            phi1 = 0.0 if terminated else self._mu * float(self._potential[self._pos])
+            reward = reward + (self.gamma * phi1 - phi0)
         truncated = not terminated and self._steps >= self.max_episode_steps
         loop_done = reached and self.segment == len(self.route.targets) - 1
         self._reached = reached and not loop_done

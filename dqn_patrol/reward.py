@@ -11,10 +11,16 @@ are blocked, so they also take the bonus away from their neighbours.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
 
 OBSTACLE_REWARD = -1.0
 TARGET_REWARD = 1.0
+# Potential-based shaping (Ng, Harada and Russell 1999), beyond the paper: none = eq. (7) with its mu bonus;
+# potential = eq. (7) at mu = 0 plus gamma Phi(s') - Phi(s), Phi(s) = mu [s is a bonus cell]; progress = the same
+# with Phi(s) = mu gamma^d(s), d the walking distance to the target. Phi is 0 at a real terminal.
+SHAPINGS = ("none", "potential", "progress")
 # What a move did, as eq. (7) tells the cases apart; every env face computes one of these, then looks it up.
 PLAIN, BONUS, TARGET, COLLISION = 0, 1, 2, 3
 
@@ -38,6 +44,39 @@ def bonus_mask(grid: np.ndarray) -> np.ndarray:
         for dc in range(3):
             blocked |= padded[dr : dr + h, dc : dc + w] == 1
     return ~blocked
+
+
+def walking_distance(grid: np.ndarray, target: tuple[int, int], moves: Sequence[tuple[int, int]]) -> np.ndarray:
+    """(H, W) float64: the fewest moves from each free cell to ``target`` on ``grid`` (inf where unreachable).
+
+    A breadth-first search backwards from the target; ``moves`` and their legality are the env's (``legal_move``,
+    no corner cutting), which are symmetric, so the distance from a cell equals the distance to it.
+    """
+    from dqn_patrol.maps import legal_move
+
+    dist = np.full(grid.shape, np.inf)
+    dist[target] = 0.0
+    frontier = [target]
+    while frontier:
+        nxt = []
+        for cell in frontier:
+            for move in moves:
+                n = legal_move(grid, cell, move)
+                if n is not None and dist[n] == np.inf:
+                    dist[n] = dist[cell] + 1.0
+                    nxt.append(n)
+        frontier = nxt
+    return dist
+
+
+def potential(shaping: str, bonus: np.ndarray, distance: np.ndarray | None, gamma: float) -> np.ndarray | None:
+    """(H, W) float64: Phi(s) / mu for every cell (None for no shaping): the bonus cells, or gamma^d(s)."""
+    if shaping == "none":
+        return None
+    if shaping == "potential":
+        return bonus.astype(np.float64)
+    assert distance is not None
+    return np.where(np.isfinite(distance), np.power(gamma, np.where(np.isfinite(distance), distance, 0.0)), 0.0)
 
 
 def reward(grid: np.ndarray, cell: tuple[int, int], target: tuple[int, int], mu: float) -> float:

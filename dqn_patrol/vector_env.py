@@ -57,6 +57,8 @@ def _config_mismatch(env: PatrolRingEnv, ref: PatrolRingEnv) -> str | None:
     if env.route != ref.route:
         return "another route (segments, waypoints or action set)"
     checks = {
+        "shaping": (env.shaping, ref.shaping),
+        "gamma": (env.gamma, ref.gamma),
         "moves": (env.moves, ref.moves),
         "view_size": (env.view_size, ref.view_size),
         "observation": (env.observation_kind, ref.observation_kind),
@@ -137,6 +139,8 @@ class PatrolRingVectorEnv:
         self._cross = np.zeros((n_seg * hw, n_act), dtype=np.int64)
         self._code = np.full((n_seg * hw, n_act), COLLISION, dtype=np.intp)
         self._obs = np.zeros((n_seg * hw, self.obs_dim), dtype=np.float32)
+        self.shaping, self.gamma = scratch.shaping, scratch.gamma
+        self._potential = np.zeros(n_seg * hw) if scratch.shaping != "none" else None  # Phi / mu, the env's
         hole = scratch.route.hole
         for s in range(n_seg):
             if s:
@@ -145,6 +149,8 @@ class PatrolRingVectorEnv:
             self._grids[s], self._blockeds[s] = grid, scratch.blocked
             (sr, sc), (tr, tc) = scratch.segment_start, scratch.target
             self._start[s], self._target[s] = sr * w + sc, tr * w + tc
+            if self._potential is not None and scratch._potential is not None:
+                self._potential[s * hw : (s + 1) * hw] = scratch._potential.ravel()
             for r, c in np.argwhere(grid == 0).tolist():  # the cells a robot can stand on in segment s
                 key = s * hw + r * w + c
                 scratch._place((r, c))
@@ -187,7 +193,7 @@ class PatrolRingVectorEnv:
     @mu.setter
     def mu(self, value: float) -> None:
         self._mu = check_mu(value)  # refused as the env refuses it
-        self._lut = reward_table(self._mu)
+        self._lut = reward_table(self._mu if self.shaping == "none" else 0.0)  # with shaping, mu scales Phi
 
     @property
     def num_envs(self) -> int:
@@ -236,10 +242,14 @@ class PatrolRingVectorEnv:
         reached = (nxt == self._target[seg]) & (~is_last | (self._winding != 0))
         self._pos = np.where(collision, self._pos, nxt)
         rewards = self._lut[np.where(reached, TARGET, self._code[key, a])]
+        terminated = collision | reached
+        if self._potential is not None:  # the env's gamma Phi(s') - Phi(s), in the same float64 operations
+            phi0 = self._mu * self._potential[key]
+            phi1 = np.where(terminated, 0.0, self._mu * self._potential[seg * self._hw + self._pos])
+            rewards = rewards + (self.gamma * phi1 - phi0)
         loop_done = reached & is_last
         self._reached = reached & ~is_last
         self._loop_done = loop_done
-        terminated = collision | reached
         self._terminated = terminated
         self._steps += 1
         truncated = ~terminated & (self._steps >= self.max_episode_steps)

@@ -15,7 +15,8 @@ from dqn_patrol.run.checkpoint import CheckpointError, load_checkpoint
 from dqn_patrol.train import CHECKPOINT_FORMAT, Training, TrainingError, train
 from tests.test_reliability import raw_points
 
-TINY = ["train.max_env_steps=700", "train.stop_on_loop=false", "train.progress=false", "train.log_every=50"]
+TINY = ["train.max_env_steps=700", "train.stop_on_loop=false", "train.progress=false", "train.log_every=25"]
+TINY += ["train.log_stats_every=50"]
 TIMES = ("operation_time_s", "first_greedy_loop_time_s")  # wall seconds: the only keys a batch may change
 
 
@@ -83,7 +84,7 @@ def test_seed_dirs_hold_a_run_each_that_evaluate_loads(tmp_path):
         single_acc = EventAccumulator(str(tmp_path / "single" / "tb"))
         single_acc.Reload()
         assert set(acc.Tags()["scalars"]) == set(single_acc.Tags()["scalars"])
-        assert [e.step for e in acc.Scalars("train/loss")] == [50, 100]
+        assert [e.step for e in acc.Scalars("train/loss")] == [25, 50, 75, 100]
         if m["seed"] == 0:  # the same seed's curves, tag by tag (segment and mu included)
             assert [e.value for e in acc.Scalars("train/mu")] == [pytest.approx(1e-6), 0.0]
             for tag in acc.Tags()["scalars"]:
@@ -153,18 +154,39 @@ def test_every_preset_batched_equals_its_single_runs(tmp_path, algo):
     assert not np.array_equal(vanilla, np.load(tmp_path / "plain" / "losses.npy"))  # the option does something
 
 
+@pytest.mark.parametrize("shaping", ["potential", "progress"])
+def test_reward_shaping_batched_equals_its_single_runs(tmp_path, shaping):
+    """The vector env's shaping term is the env's, bit for bit: seed 1 of a batch is its single run."""
+    extra = [f"reward.shaping={shaping}", "mu=0.5"]
+    batch = train(compose_config(["train.num_seeds=2", *extra, *TINY]), tmp_path / "b")
+    (single,) = train(compose_config(["seed=1", *extra, *TINY]), tmp_path / "s")
+    assert without_times(batch[1]) == without_times(single)
+    np.testing.assert_array_equal(
+        np.load(tmp_path / "b" / "seed1" / "losses.npy"), np.load(tmp_path / "s" / "losses.npy")
+    )
+    train(compose_config(["seed=1", "mu=0.5", *TINY]), tmp_path / "plain")
+    assert not np.array_equal(np.load(tmp_path / "s" / "losses.npy"), np.load(tmp_path / "plain" / "losses.npy"))
+
+
+TUTORIAL = ["agent.rmsprop_init=1", "agent.init=tutorial", "agent.hidden=[10]", "agent.mask_terminal=false"]
 EVERY_OPTION = ["algo=rainbow_lite", "agent.tau=0.05", "agent.max_grad_norm=1.0", "agent.mask_terminal=false"]
 
 
 @pytest.mark.parametrize(
     ("k", "extra", "kill_at"),
-    [(3, ["algo=dqn"], 3), (3, EVERY_OPTION, 3), (3, EVERY_OPTION, None), (1, EVERY_OPTION, 3)],
+    [
+        (3, ["algo=dqn"], 3),
+        (3, EVERY_OPTION, 3),
+        (3, EVERY_OPTION, None),
+        (1, EVERY_OPTION, 3),
+        (2, TUTORIAL, 1),  # killed at the fresh start: RMSprop's v = 1 is saved before any step
+    ],
 )
 def test_a_run_resumes_exactly_from_its_checkpoint(tmp_path, k, extra, kill_at):
     """Stopped right after a checkpoint (with n-step returns, priorities, Polyak targets and clipping on), a batch
     or a single run resumes to the uninterrupted run; seeds that finished before the stop are reported."""
     over = [*extra, f"train.num_seeds={k}", "train.max_episodes=150", "train.stop_on_loop=false"]
-    over += ["train.progress=false", "train.checkpoint_every=300", "train.log_every=20"]
+    over += ["train.progress=false", "train.checkpoint_every=300", "train.log_every=20", "train.log_stats_every=40"]
     ref = train(compose_config(over), tmp_path / "ref")
     stops = sorted(m["env_steps"] for m in ref)
     if kill_at is None:  # the first checkpoint after a seed has stopped, before the last one stops

@@ -286,7 +286,13 @@ def test_nan_from_a_diverging_run_exits_cleanly(tmp_path):
 @pytest.mark.slow
 def test_run_killed_before_any_checkpoint_restarts_and_says_so(tmp_path):
     run = tmp_path / "run"
-    args = ["train.max_env_steps=800", "train.stop_on_loop=false", "train.progress=false", "train.log_every=50"]
+    args = [
+        "train.max_env_steps=800",
+        "train.stop_on_loop=false",
+        "train.progress=false",
+        "train.log_every=50",
+        "train.log_stats_every=50",
+    ]
     args.append(f"hydra.run.dir={run}")
     assert train_cli(*args).returncode == 0
     first = comparable(run)

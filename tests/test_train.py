@@ -35,7 +35,9 @@ def cli(module: str, *args: str, cwd: Path = ROOT) -> subprocess.CompletedProces
 
 def test_cli_smoke_run_writes_metrics_curves_and_checkpoint(tmp_path):
     run = tmp_path / "run"
-    proc = cli("dqn_patrol.train", "mu=0.5", *TINY, "train.log_every=50", f"hydra.run.dir={run}")
+    proc = cli(
+        "dqn_patrol.train", "mu=0.5", *TINY, "train.log_every=25", "train.log_stats_every=50", f"hydra.run.dir={run}"
+    )
     assert proc.returncode == 0, proc.stderr
     metrics = json.loads((run / "metrics.json").read_text())
     assert set(metrics) >= METRIC_KEYS
@@ -58,7 +60,8 @@ def test_cli_smoke_run_writes_metrics_curves_and_checkpoint(tmp_path):
     acc.Reload()
     tags = set(acc.Tags()["scalars"])
     assert {"train/loss", "train/episode_reward", "train/episode_length", "train/mu", "train/segment"} <= tags
-    assert [e.step for e in acc.Scalars("train/loss")] == [50, 100]
+    assert [e.step for e in acc.Scalars("train/loss")] == [25, 50, 75, 100]
+    assert [e.step for e in acc.Scalars("train/mu")] == [50, 100]
 
     proc = cli("dqn_patrol.evaluate", str(run))
     assert proc.returncode == 0, proc.stderr
@@ -160,3 +163,23 @@ def test_autograd_learner_follows_the_hand_path_from_the_cli(tmp_path):
     hand, ref = (np.load(tmp_path / name / "losses.npy") for name in ("hand", "autograd"))
     assert len(hand) == len(ref) == 40
     np.testing.assert_allclose(ref[:10], hand[:10], rtol=1e-3)
+
+
+def test_the_tutorial_code_s_initialisation_and_rmsprop_start(tmp_path):
+    """agent.init=tutorial draws N(0, 0.3) weights and 0.1 biases; agent.rmsprop_init=1 starts v at 1, in the hand
+    learner and in its autograd twin alike (their first losses agree to float32 rounding)."""
+    from dqn_patrol.run.loop import make_env, make_network
+
+    cfg = compose_config(["agent.init=tutorial", "agent.hidden=[10]"])
+    net = make_network(cfg, make_env(cfg))
+    weights = np.concatenate([layer.weight.detach().numpy().ravel() for layer in net.linears()])
+    assert abs(weights.std() - 0.3) < 0.02 and all(
+        (layer.bias.detach().numpy() == np.float32(0.1)).all() for layer in net.linears()
+    )
+    over = ["agent.rmsprop_init=1", "agent.init=tutorial", "agent.hidden=[10]", "variant=dqn", *TINY]
+    losses = {}
+    for name, extra in (("hand", []), ("autograd", ["agent.autograd=true"]), ("v0", ["agent.rmsprop_init=0"])):
+        train(compose_config([*over, *extra]), tmp_path / name)
+        losses[name] = np.load(tmp_path / name / "losses.npy")
+    np.testing.assert_allclose(losses["hand"][:10], losses["autograd"][:10], rtol=1e-4)
+    assert not np.allclose(losses["hand"][1:10], losses["v0"][1:10])  # the start of v changes the updates

@@ -1,12 +1,15 @@
-"""Statistics, as pure functions of arrays: seeded percentile-bootstrap intervals, per-column quantiles and the
-exact (Clopper-Pearson) interval of a proportion."""
+"""Statistics, as pure functions of arrays: seeded percentile-bootstrap intervals (independent, stratified, paired),
+per-column quantiles, the interquartile mean, intervals and tests of proportions (Clopper-Pearson, Wilson, Fisher)
+and exact paired tests (sign, Wilcoxon signed-rank). Times that may be right-censored: ``censored``."""
 
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+from statistics import NormalDist
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 RESAMPLES = 10_000
 CI_LEVEL = 0.95
@@ -90,3 +93,150 @@ def clopper_pearson(k: int, n: int, level: float = 0.95) -> tuple[float, float]:
     low = 0.0 if k == 0 else solve(lambda p: _binom_tail(k, n, p, upper=True) >= alpha / 2)
     high = 1.0 if k == n else solve(lambda p: _binom_tail(k, n, p, upper=False) <= alpha / 2)
     return low, high
+
+
+def wilson(k: int, n: int, level: float = CI_LEVEL) -> tuple[float, float]:
+    """The Wilson score interval of a proportion k/n: the p whose score test ``|k/n - p| <= z sqrt(p(1-p)/n)``
+    does not reject (Wilson 1927, JASA 22:209; recommended over the Wald interval by Brown, Cai & DasGupta 2001,
+    Stat. Sci. 16:101). ``z`` is the standard normal ``(1 + level) / 2`` quantile; 0/n gives a lower end of 0 and
+    n/n an upper end of 1, exactly."""
+    if n < 1 or not 0 <= k <= n:
+        raise ValueError(f"k={k}, n={n}: need 0 <= k <= n and n >= 1")
+    z = NormalDist().inv_cdf((1 + level) / 2)
+    p, z2 = k / n, z * z
+    centre = (p + z2 / (2 * n)) / (1 + z2 / n)
+    half = z / (1 + z2 / n) * math.sqrt(p * (1 - p) / n + z2 / (4 * n * n))
+    return (0.0 if k == 0 else centre - half), (1.0 if k == n else centre + half)
+
+
+def fisher_exact(k1: int, n1: int, k2: int, n2: int) -> float:
+    """Two-sided p of Fisher's exact test (Fisher 1935; Agresti 2002, Categorical Data Analysis, sec. 3.5.1) that
+    the completion rates k1/n1 and k2/n2 are equal: given the margins, the first group's count is hypergeometric,
+    and p sums the probabilities of every table no more likely than the observed one, with R's ``fisher.test``
+    relative tolerance ``1 + 1e-7`` on "no more likely". Exact: integer binomial coefficients (``math.comb``)."""
+    if not (0 <= k1 <= n1 and 0 <= k2 <= n2) or n1 + n2 == 0:
+        raise ValueError(f"{k1}/{n1} vs {k2}/{n2}: need 0 <= k <= n")
+    total = k1 + k2
+    weight = {x: math.comb(n1, x) * math.comb(n2, total - x) for x in range(max(0, total - n2), min(n1, total) + 1)}
+    obs = weight[k1]
+    tail = sum(w for w in weight.values() if w * 10**7 <= obs * (10**7 + 1))  # w <= obs * (1 + 1e-7), in integers
+    return min(1.0, tail / math.comb(n1 + n2, total))
+
+
+def sign_test(a: ArrayLike, b: ArrayLike) -> tuple[int, int, float]:
+    """The exact two-sided sign test of paired values (Dixon & Mood 1946, JASA 41:557; Conover 1999, Practical
+    Nonparametric Statistics, sec. 3.4): ``(n_below, n_above, p)`` with n_below the pairs where ``a < b`` and n_above
+    where ``a > b``; ties are dropped, and ``p = min(1, 2 P(B <= min(n_below, n_above)))`` for B ~ Binomial(n, 1/2),
+    n the untied pairs, in integers (``math.comb``). Only signs enter, so times right-censored at a budget shared by
+    the pair are compared exactly (a run censored at the budget is slower than one that finished within it; two
+    censored runs tie)."""
+    d = np.asarray(b, dtype=np.float64) - np.asarray(a, dtype=np.float64)
+    below, above = int((d > 0).sum()), int((d < 0).sum())
+    n = below + above
+    tail = sum(math.comb(n, i) for i in range(min(below, above) + 1))
+    return below, above, min(1.0, 2 * tail / 2**n)
+
+
+def wilcoxon_signed_rank(a: ArrayLike, b: ArrayLike) -> tuple[float, float]:
+    """The exact two-sided Wilcoxon signed-rank test of paired values (Wilcoxon 1945, Biometrics Bull. 1:80;
+    Hollander, Wolfe & Chicken 2014, Nonparametric Statistical Methods, sec. 3.1): ``(w_plus, p)``, w_plus the sum
+    of the ranks of ``|a - b|`` over the pairs with ``a > b``. Zero differences are dropped first (Wilcoxon's
+    convention, scipy's default ``zero_method="wilcox"``), tied ``|a - b|`` get their average rank, and p is
+    ``min(1, 2 min(P(W <= w_plus), P(W >= w_plus)))`` under the permutation distribution of W given these ranks
+    (every sign pattern equally likely), counted exactly in integers; without ties that is the classical exact null
+    (R's ``wilcox.test(exact = TRUE)``). Unlike :func:`sign_test` it needs the sizes of the differences, so it is
+    not valid for a pair with one censored run (its difference is only a bound)."""
+    d = np.asarray(a, dtype=np.float64) - np.asarray(b, dtype=np.float64)
+    d = d[d != 0]
+    if d.size == 0:
+        return 0.0, 1.0
+    absd = np.abs(d)
+    order = np.argsort(absd, kind="stable")
+    ranks2 = np.empty(d.size, dtype=np.int64)  # twice the average ranks: integers
+    srt = absd[order]
+    start = 0
+    for end in range(1, d.size + 1):
+        if end == d.size or srt[end] != srt[start]:
+            ranks2[order[start:end]] = start + end + 1  # 2 * mean of ranks start+1 .. end
+            start = end
+    counts = np.zeros(int(ranks2.sum()) + 1, dtype=object)
+    counts[0] = 1
+    for r in ranks2:  # each rank joins W+ or not, every sign pattern once
+        counts[r:] = counts[r:] + counts[: counts.size - r].copy()
+    obs = int(ranks2[d > 0].sum())
+    low, high = int(counts[: obs + 1].sum()), int(counts[obs:].sum())
+    return obs / 2, min(1.0, 2 * min(low, high) / 2**d.size)
+
+
+def trim_mean(values: ArrayLike, proportion: float = 0.25) -> float:
+    """The mean after cutting ``int(proportion * n)`` values from each end of the sorted values: exactly scipy's
+    ``scipy.stats.trim_mean(x, proportion)`` (which rounds the cut down, so n = 10 keeps 6 values and n < 4 keeps
+    all)."""
+    x = np.sort(np.asarray(values, dtype=np.float64))
+    cut = int(proportion * x.size)
+    if x.size == 0 or cut >= x.size - cut:
+        raise ValueError(f"nothing left after cutting {cut} of {x.size} values from each end")
+    return float(x[cut : x.size - cut].mean())
+
+
+def iqm(values: ArrayLike) -> float:
+    """The interquartile mean of Agarwal et al. 2021 ("Deep RL at the Edge of the Statistical Precipice", NeurIPS;
+    rliable's ``metrics.aggregate_iqm`` is ``scipy.stats.trim_mean(x, 0.25)``): :func:`trim_mean` at 25%."""
+    return trim_mean(values, 0.25)
+
+
+def stratified_bootstrap_ci(
+    arms: Sequence[ArrayLike],
+    statistic: Callable[..., float],
+    *,
+    level: float = CI_LEVEL,
+    resamples: int = RESAMPLES,
+    seed: int = 0,
+) -> tuple[float, tuple[float, float] | None]:
+    """``statistic(*arms)`` and its percentile-bootstrap interval, resampling each arm's rows (axis 0) with
+    replacement within that arm: the stratified bootstrap of Agarwal et al. 2021 (sec. 4; rliable's
+    ``StratifiedBootstrap``) with one stratum per arm, the percentile interval of Efron & Tibshirani 1993 (ch. 13).
+    Stack per-run columns (time, observed flag, ...) into a 2-D arm to resample them together. The interval is
+    ``None`` when an arm has fewer than 2 rows; non-finite resampled statistics are left out (:func:`percentile_ci`).
+    """
+    xs = [np.asarray(arm) for arm in arms]
+    point = float(statistic(*xs))
+    if any(len(x) < 2 for x in xs):
+        return point, None
+    rng = np.random.default_rng(seed)
+    idx = [rng.integers(0, len(x), size=(resamples, len(x))) for x in xs]
+    stats = np.array([statistic(*(x[i[r]] for x, i in zip(xs, idx, strict=True))) for r in range(resamples)])
+    return point, percentile_ci(stats.astype(np.float64), level)
+
+
+def paired_median_ratio(
+    a: ArrayLike, b: ArrayLike, *, level: float = CI_LEVEL, resamples: int = RESAMPLES, seed: int = 0
+) -> tuple[float, tuple[float, float] | None]:
+    """``median(b) / median(a)`` for arms whose i-th values share seed i, and its paired percentile-bootstrap
+    interval: each resample draws seed indices once, with replacement, and takes both arms at those indices (the
+    bootstrap of pairs, Efron & Tibshirani 1993, sec. 9.5), so the variation the arms share through their common
+    trajectory cancels in the ratio. Medians are ``np.median``'s; a time censored at the budget enters as the
+    budget, which leaves a median exact only while fewer than half the values are censored."""
+    x, y = np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64)
+    if x.shape != y.shape or x.ndim != 1:
+        raise ValueError(f"paired arms need one value per seed each, got shapes {x.shape} and {y.shape}")
+    with np.errstate(divide="ignore", invalid="ignore"):
+        point = float(np.median(y) / np.median(x))
+        if x.size < 2:
+            return point, None
+        idx = np.random.default_rng(seed).integers(0, x.size, size=(resamples, x.size))
+        return point, percentile_ci(np.median(y[idx], axis=1) / np.median(x[idx], axis=1), level)
+
+
+def small_sample_warning(*arms: ArrayLike, min_n: int = 5) -> str | None:
+    """Why an interval over these arms means little, or ``None``: an arm with fewer than ``min_n`` values (a
+    bootstrap of 2-4 runs resamples a handful of distinct sets), or an arm whose values are all identical (it adds
+    no spread to any resample, so the interval is too narrow, and a point when every arm is constant)."""
+    problems = []
+    for i, arm in enumerate(arms):
+        x = np.asarray(arm, dtype=np.float64)
+        if x.size < min_n:
+            problems.append(f"arm {i} has n = {x.size} < {min_n}")
+        elif np.all(x == x[0]):
+            problems.append(f"arm {i} is constant ({x[0]:g} x {x.size})")
+    return "; ".join(problems) + ": the interval means little" if problems else None

@@ -146,7 +146,7 @@ class HandLearner:
         self.params = np.zeros(self.layout.size, dtype=np.float32)  # every Eval_net
         self.target = np.zeros_like(self.params)  # every Target_net
         self.grads = np.zeros_like(self.params)
-        self.optimizer = make_optimizer(cfg.optimizer, cfg.lr, self.layout.size)
+        self.optimizer = make_optimizer(cfg.optimizer, cfg.lr, self.layout.size, cfg.rmsprop_init)
         self._bind()
         for row, net in enumerate(nets):
             self.load_net_state(row, net.state_dict())
@@ -261,7 +261,10 @@ class TorchLearner:
         self.cfg, self.device = cfg, torch.device(device)
         self.nets = [net.to(self.device) for net in nets]
         self.targets = [_clone(net) for net in self.nets]
-        self.optimizers = [make_optimizer(cfg.optimizer, cfg.lr, 0).torch_optimizer(list(n.parameters())) for n in nets]
+        self.optimizers = [
+            make_optimizer(cfg.optimizer, cfg.lr, 0, cfg.rmsprop_init).torch_optimizer(list(n.parameters()))
+            for n in nets
+        ]
         self.learn_steps = 0
 
     def _t(self, x: np.ndarray) -> torch.Tensor:

@@ -86,6 +86,12 @@ class RMSprop(Optimizer):
     buffers = ("square_avg",)
     alpha, eps = RMSPROP_ALPHA, 1e-8
 
+    def __init__(self, lr: float, size: int, init: float = 0.0) -> None:
+        super().__init__(lr, size)
+        # v's start: torch.optim's 0, or 1 as in the TF1 RMSProp of the tutorial code (its "ms" slot starts at ones)
+        self.init = init
+        self.state["square_avg"].fill(init)
+
     def step(self, params: np.ndarray, grads: np.ndarray) -> None:
         self.steps += 1
         p, g, v = (self._torch(a) for a in (params, grads, self.state["square_avg"]))
@@ -95,7 +101,11 @@ class RMSprop(Optimizer):
         p.addcdiv_(g, denom, value=-self.lr)  # eq. (6), RMSProp-scaled
 
     def torch_optimizer(self, params: Sequence[torch.Tensor]) -> torch.optim.Optimizer:
-        return torch.optim.RMSprop(params, lr=self.lr, alpha=self.alpha, eps=self.eps)
+        optimizer = torch.optim.RMSprop(params, lr=self.lr, alpha=self.alpha, eps=self.eps)
+        if self.init:  # torch.optim starts v at 0 unless it finds a state: give it the start
+            for p in params:
+                optimizer.state[p] = {"step": torch.tensor(0.0), "square_avg": torch.full_like(p, self.init)}
+        return optimizer
 
 
 class Adam(Optimizer):
@@ -116,11 +126,13 @@ class Adam(Optimizer):
         return torch.optim.Adam(params, lr=self.lr, betas=(self.beta1, self.beta2), eps=self.eps)
 
 
-def make_optimizer(name: str, lr: float, size: int) -> Optimizer:
-    """``agent.optimizer`` over a flat buffer of ``size`` parameters."""
+def make_optimizer(name: str, lr: float, size: int, rmsprop_init: float = 0.0) -> Optimizer:
+    """``agent.optimizer`` over a flat buffer of ``size`` parameters (``rmsprop_init``: RMSprop's v at the start)."""
     classes: dict[str, type[Optimizer]] = {"sgd": SGD, "rmsprop": RMSprop, "adam": Adam}
     if name not in classes:
         raise ValueError(f"agent.optimizer={name!r}: allowed {', '.join(OPTIMIZERS)}")
+    if name == "rmsprop":
+        return RMSprop(lr, size, rmsprop_init)
     return classes[name](lr, size)
 
 
@@ -135,7 +147,8 @@ def torch_state_dict(
     """
     groups = optimizer.torch_optimizer(params).state_dict()["param_groups"]
     state: dict[int, dict[str, torch.Tensor]] = {}
-    if optimizer.steps and optimizer.buffers:  # torch.optim keeps no state before the first step
+    started = optimizer.steps or any(buf.any() for buf in optimizer.state.values())
+    if started and optimizer.buffers:  # torch.optim keeps no state before the first step (unless given a start)
         for i in range(len(params)):
             entry = {"step": torch.tensor(float(optimizer.steps))}
             entry.update({key: torch.from_numpy(buffers[key][i].copy()) for key in optimizer.buffers})

@@ -53,6 +53,7 @@ from dqn_patrol.schedule import mu_at, per_beta
 from dqn_patrol.vector_env import PatrolRingVectorEnv, SingleEnvRows, env_rows
 
 log = logging.getLogger(__name__)  # the CLI writes it to stderr and train.log
+SAVE_COST_FACTOR = 50  # a timed checkpoint waits at least this many times the last save's duration (<= 2%)
 DIVERGED = "loss_not_finite"  # a stop that writes no results and fails the run at its end
 FAILED = "failed.json"  # a diverged seed's reason, for the sweep's aggregation
 
@@ -85,12 +86,21 @@ def make_env(cfg: Config) -> PatrolRingEnv:
         max_episode_steps=e.max_episode_steps,
         map_seed=e.map_seed,
         obstacles=e.obstacles,
+        shaping=cfg.reward.shaping,
+        gamma=cfg.agent.gamma,
     )
 
 
 def make_network(cfg: Config, env: PatrolRingEnv) -> QNetwork:
+    """Eval_net with its random initial weights (Algorithm 1, line 2), from torch's generator as it stands."""
     a = cfg.agent
-    return QNetwork(env.obs_dim, env.n_actions, a.hidden, a.dueling)
+    net = QNetwork(env.obs_dim, env.n_actions, a.hidden, a.dueling)
+    if a.init == "tutorial":  # the tutorial code's TF1 initialisers: weights N(0, 0.3), biases 0.1
+        with torch.no_grad():
+            for layer in net.linears():
+                layer.weight.normal_(0.0, 0.3)
+                layer.bias.fill_(0.1)
+    return net
 
 
 def seeded_generators(seed: int) -> tuple[np.random.Generator, np.random.Generator]:
@@ -150,6 +160,7 @@ class Training:
         self.phase_start = 0.0
         self.interrupted: int | None = None  # the signal that asked the run to save and stop
         self.saved_at = 0.0  # perf_counter of the last checkpoint (train.checkpoint_every_s)
+        self.save_s = 0.0  # how long it took
         self.envs: PatrolRingVectorEnv | SingleEnvRows
 
     # ------------------------------------------------------------------------------------ start and resume
@@ -239,6 +250,7 @@ class Training:
             seed.writer.flush()  # every point up to the checkpoint is on disk: a resumed run re-logs only later ones
         save_checkpoint(self.run_dir / CHECKPOINT, state)
         self.saved_at = time.perf_counter()
+        self.save_s = self.saved_at - now
 
     # ------------------------------------------------------------------------------------------ the run
 
@@ -377,7 +389,7 @@ class Training:
                 if self.env_steps % 100 == 0:
                     if bar is not None:
                         self._show(bar)
-                    if t.checkpoint_every_s and time.perf_counter() - self.saved_at >= t.checkpoint_every_s:
+                    if self._save_due():
                         break
                 if self.interrupted is not None or (t.checkpoint_every and self.env_steps % t.checkpoint_every == 0):
                     break
@@ -395,9 +407,14 @@ class Training:
             if self.active and self.interrupted is not None:
                 self.save()
                 raise Interrupted(self.interrupted, self.run_dir, self.env_steps)
-            timed = t.checkpoint_every_s and time.perf_counter() - self.saved_at >= t.checkpoint_every_s
-            if self.active and (timed or (t.checkpoint_every and self.env_steps % t.checkpoint_every == 0)):
+            if self.active and (self._save_due() or (t.checkpoint_every and self.env_steps % t.checkpoint_every == 0)):
                 self.save()
+
+    def _save_due(self) -> bool:
+        """A timed checkpoint is due: ``train.checkpoint_every_s`` since the last, and at least 50 times as long
+        as that save took, so that saving costs a run at most 2% (a batch of 32 memories takes seconds to write)."""
+        every = self.cfg.train.checkpoint_every_s
+        return bool(every) and time.perf_counter() - self.saved_at >= max(every, SAVE_COST_FACTOR * self.save_s)
 
     def _catch_signals(self) -> dict[int, Any]:
         """SIGINT and SIGTERM ask the loop to save at the next env step and stop; a second one stops at once."""

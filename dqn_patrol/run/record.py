@@ -56,21 +56,23 @@ class Progress:
 
 
 def log_learn(writer: Any, p: Progress, loss: float, step: int, cfg: Config, mu: float, segment: int) -> None:
-    """TensorBoard, every ``train.log_every`` learning steps: means over the window, x = learning step."""
-    w = p.window
+    """TensorBoard, x = learning step: the mean loss every ``train.log_every`` learning steps, the episodes' means
+    and the schedule every ``train.log_stats_every`` (a point costs the loop about a millisecond: make bench)."""
+    w, t = p.window, cfg.train
     w["loss"] += loss
     w["n"] += 1
-    if step % cfg.train.log_every:
-        return
-    writer.add_scalar("train/loss", w["loss"] / w["n"], step)
-    if w["eps"]:
-        writer.add_scalar("train/episode_reward", w["ret"] / w["eps"], step)
-        writer.add_scalar("train/episode_length", w["len"] / w["eps"], step)
-    writer.add_scalar("train/epsilon_random", 1.0 - cfg.agent.epsilon_greedy, step)
-    writer.add_scalar("train/mu", mu, step)
-    writer.add_scalar("train/segment", segment, step)
-    writer.add_scalar("train/episode", p.episode, step)
-    p.window = empty_window()
+    if step % t.log_every == 0:
+        writer.add_scalar("train/loss", w["loss"] / w["n"], step)
+        w["loss"], w["n"] = 0.0, 0
+    if step % t.log_stats_every == 0:
+        if w["eps"]:
+            writer.add_scalar("train/episode_reward", w["ret"] / w["eps"], step)
+            writer.add_scalar("train/episode_length", w["len"] / w["eps"], step)
+        writer.add_scalar("train/epsilon_random", 1.0 - cfg.agent.epsilon_greedy, step)
+        writer.add_scalar("train/mu", mu, step)
+        writer.add_scalar("train/segment", segment, step)
+        writer.add_scalar("train/episode", p.episode, step)
+        w["ret"], w["len"], w["eps"] = 0.0, 0, 0
 
 
 def metrics(

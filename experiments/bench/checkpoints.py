@@ -7,6 +7,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+from dqn_patrol.run.loop import SAVE_COST_FACTOR
 from experiments.bench.common import SECTIONS, Budget, fmt, median, table, train_overrides
 
 
@@ -63,7 +64,8 @@ def lines(res: dict[str, Any]) -> list[str]:
         big = max(last, key=lambda s: s["env_steps"]) if last else None
         if big is None:
             continue
-        share = 100 * big["s"] / every_s if every_s else float("nan")
+        interval = max(every_s, SAVE_COST_FACTOR * big["s"]) if every_s else float("nan")  # the loop's rule
+        share = 100 * big["s"] / interval
         worst.append(share)
         rows.append(
             [
@@ -72,6 +74,7 @@ def lines(res: dict[str, Any]) -> list[str]:
                 fmt(big["bytes"] / 1e6, 1),
                 fmt(1000 * big["s"], 0),
                 fmt(1000 * median([s["s"] for s in last]), 0),
+                fmt(interval, 0),
                 f"{share:.2f}%",
             ]
         )
@@ -79,9 +82,10 @@ def lines(res: dict[str, Any]) -> list[str]:
         SECTIONS[8],
         "",
         f"Every run saves its whole state (networks, optimizer, replay memory, random streams, counters) every "
-        f"`train.checkpoint_every_s={every_s:g}` seconds of wall time by default, and on SIGINT / SIGTERM. One real "
-        f"run per K, saving every {ck['every_env_steps']:,} env steps to time each save as the memory fills "
-        "(SHA-256, then an atomic rename); the cost of the default is the largest save over the interval:",
+        f"`train.checkpoint_every_s={every_s:g}` seconds of wall time by default, or {SAVE_COST_FACTOR} times the "
+        "last save's duration if that is longer, and on SIGINT / SIGTERM. One real run per K, saving every "
+        f"{ck['every_env_steps']:,} env steps to time each save as the memory fills (SHA-256, then an atomic "
+        "rename); the cost of the default is the largest save over its interval:",
         "",
         *table(
             [
@@ -90,7 +94,8 @@ def lines(res: dict[str, Any]) -> list[str]:
                 "file MB",
                 "save ms",
                 "median save ms",
-                f"cost at one save per {every_s:g} s",
+                "s between saves",
+                "cost",
             ],
             rows,
         ),

@@ -15,6 +15,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[2]
 HERE = Path(__file__).resolve().parent
 LOG_OFF = 10**9  # train.log_every larger than any run's learning steps: TensorBoard gets no scalar at all
+LOG_OFF_ARGS = (f"train.log_every={LOG_OFF}", f"train.log_stats_every={LOG_OFF}")
 LOGGING_TARGET_PCT = 5.0
 SINGLE_GOAL = 10.0  # one agent at >= 10x SB3's env steps/s (median)
 BATCHED_GOAL = 25.0  # K = 32 agents at >= 25x SB3's env steps/s in aggregate

@@ -10,6 +10,7 @@ from typing import Any
 from experiments.bench.breakdown import LOGGING
 from experiments.bench.common import (
     LOG_OFF,
+    LOG_OFF_ARGS,
     LOGGING_TARGET_PCT,
     SECTIONS,
     Budget,
@@ -61,7 +62,7 @@ def logging_ab(budget: Budget, tmp: Path) -> dict[str, Any]:
     on: list[float] = []
     off: list[float] = []
     for i in range(2 * budget.repeats):  # twice the repeats of section 1: pairs are cheap, the effect small
-        arms = [(on, ()), (off, (f"train.log_every={LOG_OFF}",))]
+        arms = [(on, ()), (off, LOG_OFF_ARGS)]
         for times, extra in arms if i % 2 == 0 else arms[::-1]:
             times.append(loop_s(i, *extra))
     diffs = [(a - b) / b * 100 for a, b in zip(on, off, strict=True)]
@@ -81,7 +82,10 @@ def lines(res: dict[str, Any]) -> list[str]:
     direct, d_loop = pr["direct"], pr["direct"]["loop_s"]
     diffs = [_pct(a["loop_s"], c["loop_s"]) for a, c in zip(runs["ours"], runs["ours_log_off"], strict=True)]
     lp, ab = res["log_point"], res["log_ab"]
-    n_points = pr["learn_steps"] // pr["log_every"]  # log points of a run at the default log_every
+    stats_every = pr.get("log_stats_every", pr["log_every"])
+    # the scalars a run writes at the defaults: the loss every log_every, six more every log_stats_every
+    n_scalars = pr["learn_steps"] // pr["log_every"] + (len(LOG_TAGS) - 1) * (pr["learn_steps"] // stats_every)
+    n_points = n_scalars / len(LOG_TAGS)  # in units of the micro-benchmark's point of 7 scalars
     micro_overhead = n_points * lp["cpu_s_per_point"] / d_loop * 100
     direct_overhead = direct["parts"][LOGGING] / max(d_loop - direct["parts"][LOGGING], 1e-9) * 100
     ab_overhead = median(ab["diffs_pct"])
@@ -89,7 +93,7 @@ def lines(res: dict[str, Any]) -> list[str]:
     every = pr["log_every"]
     rows = [
         [
-            f"default (log_every={every})",
+            f"default (log_every={every}, log_stats_every={stats_every})",
             fmt(ours["loop_s"], 3),
             fmt(ours["best_loop_s"], 3),
             fmt(ours["loop_sps"]),
@@ -101,8 +105,9 @@ def lines(res: dict[str, Any]) -> list[str]:
         SECTIONS[5],
         "",
         f"The same budget ({b.steps:,} env steps, {b.repeats} repeats, alternating with the runs above), "
-        f"the default `train.log_every={every}` (a point of 7 scalars every {every} learning steps) against "
-        f"`train.log_every={LOG_OFF}` (no scalar written; the SummaryWriter is still opened and closed); medians:",
+        f"the defaults `train.log_every={every}` (the loss every {every} learning steps) and "
+        f"`train.log_stats_every={stats_every}` (six more scalars every {stats_every}) against both at "
+        f"{LOG_OFF} (no scalar written; the SummaryWriter is still opened and closed); medians:",
         "",
         *table(["logging", "loop s", "best loop s", "loop steps/s", "process s"], rows),
         "",
@@ -119,7 +124,7 @@ def lines(res: dict[str, Any]) -> list[str]:
         f"- a micro-benchmark of one log point (7 `add_scalar` calls, {lp['points']:,} points, process CPU time "
         f"with the writer's background thread and the final flush): {lp['cpu_s_per_point'] * 1e6:.0f} µs CPU "
         f"({lp['wall_s_per_point'] * 1e6:.0f} µs wall) per point; a run of {pr['learn_steps']:,} learning steps "
-        f"writes {n_points} points: **{micro_overhead:.1f}%** of the loop above;",
+        f"writes {n_scalars} scalars ({n_points:.0f} points' worth): **{micro_overhead:.1f}%** of the loop above;",
         f"- in one process, on and off alternating with the same seed in each pair ({len(ab['diffs_pct'])} "
         f"pairs, after a warm-up): median of the paired differences **{ab_overhead:+.1f}%** (per pair: "
         + ", ".join(f"{d:+.1f}%" for d in ab["diffs_pct"])

@@ -178,6 +178,7 @@ def profile(budget: Budget, tmp: Path) -> dict[str, Any]:
         "steps": int(metrics["env_steps"]),
         "learn_steps": int(metrics["total_training_steps"]),
         "log_every": int(cfg.train.log_every),
+        "log_stats_every": int(cfg.train.log_stats_every),
         "total_s": total,
         "loop_s": loop_s,
         "stop_s": stop_s,

@@ -16,7 +16,7 @@ from typing import Any
 
 from experiments.bench.common import (
     HERE,
-    LOG_OFF,
+    LOG_OFF_ARGS,
     ROOT,
     SECTIONS,
     SINGLE_GOAL,
@@ -142,7 +142,7 @@ def throughput(budget: Budget, tmp: Path) -> dict[str, Any]:
     have_sb3 = sb3_available()
     kinds: list[tuple[str, Callable[[int], dict[str, Any]]]] = [
         ("ours", lambda seed: run_ours(budget.steps, seed, tmp)),
-        ("ours_log_off", lambda seed: run_ours(budget.steps, seed, tmp, f"train.log_every={LOG_OFF}")),
+        ("ours_log_off", lambda seed: run_ours(budget.steps, seed, tmp, *LOG_OFF_ARGS)),
         ("batched", lambda seed: run_batched(budget, tmp)),  # section 3, side by side with SB3
         ("batched_no_learning", lambda seed: run_batched(budget, tmp, learning=False)),  # section 3's bound
     ]

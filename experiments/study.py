@@ -1,0 +1,416 @@
+"""``python -m experiments.study`` (``make study``): why a large mu fails, and what the paper's Table 2 measured.
+
+Five parts, each a grid of cells; every cell trains ``--seeds`` seeds (0..S-1 in every cell: common seeds) in one
+batched job, so seed s of two cells differs only by the factors that differ:
+
+- A, the loitering boundary. From a safe cell, staying on safe cells forever is worth mu / (1 - gamma) under
+  eq. (7); reaching a target k steps away is worth mu (1 - gamma^(k-1)) / (1 - gamma) + gamma^(k-1). Loitering is
+  optimal whenever mu > 1 - gamma, whatever k: the prediction is a threshold at mu / (1 - gamma) = 1.
+- B, tutorial fidelity: terminal masking x mu x network (the tutorial's 10 units, N(0, 0.3)) x RMSProp's start,
+  run to a fixed horizon; which of these gives the paper's loss ratio of mu = 0.5 to mu = 0.
+- C, potential-based shaping (Ng et al. 1999) at mu = 0.05 and 0.5: the optimal policy should be mu = 0's.
+- D, changeable mu: mu = 0.05 switched to 0 at several learning steps, and the A/A control (mu1e6 against
+  changeable, identical up to the switch).
+- E, generality: ring30 and corridor30 (3 map seeds) x segments x mu.
+
+Cells run two at a time (one per core) into ``multirun/study/seeds<S>/<cell>``; a finished cell is reported, not
+trained again, so an interrupted study continues where it stopped. The report (``study.md``, ``cells.csv``,
+figures) goes to ``experiments/study/`` from the full study (20 seeds), else beside its sweep.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import sys
+import time
+from collections.abc import Callable
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+OUT = ROOT / "experiments" / "study"
+SWEEP = ROOT / "multirun" / "study"
+SEEDS = 20  # per cell, in the full study
+BUDGET = 30000  # env steps per run (5,960 learning steps)
+HORIZON = 5000  # learning steps of part B's loss AUC (every run of part B reaches it: stop_on_loop=false)
+PAPER_LOSS_RATIO = 0.040 / 0.030  # Table 2: loss at convergence, mu = 0.5 over mu = 0
+
+
+@dataclass(frozen=True)
+class Cell:
+    """A cell: its part, its name, its factors (named like their config keys) and the overrides that set them."""
+
+    part: str
+    name: str
+    factors: dict[str, Any] = field(hash=False)
+    overrides: tuple[str, ...]
+
+
+def _cell(part: str, factors: dict[str, Any], overrides: list[str]) -> Cell:
+    name = part + "_" + "_".join(f"{k.split('.')[-1]}{_short(v)}" for k, v in factors.items())
+    return Cell(part, name, factors, tuple(overrides))
+
+
+def _short(v: Any) -> str:
+    return "-".join(map(str, v)) if isinstance(v, list) else f"{v:g}" if isinstance(v, float) else str(v)
+
+
+def cells(budget: int = BUDGET) -> list[Cell]:
+    """Every cell of the study, each run to at most ``budget`` env steps."""
+    base = ["variant=dqn", f"train.max_env_steps={budget}"]
+    out = []
+    for gamma in (0.9, 0.95):  # A
+        for mu in (0.0, 0.02, 0.05, 0.08, 0.1, 0.12, 0.2, 0.5):
+            out.append(_cell("A", {"mu": mu, "gamma": gamma}, [*base, f"mu={mu}", f"agent.gamma={gamma}"]))
+    for mask in (True, False):  # B: to a fixed horizon
+        for mu in (0.0, 0.5):
+            for net in ("64-64", "tutorial"):
+                for v0 in (0.0, 1.0):
+                    arch = ["agent.hidden=[10]", "agent.init=tutorial"] if net == "tutorial" else []
+                    over = [*base, "train.stop_on_loop=false", f"mu={mu}", f"agent.mask_terminal={str(mask).lower()}"]
+                    over += [*arch, f"agent.rmsprop_init={v0}"]
+                    factors = {"mask_terminal": mask, "mu": mu, "network": net, "rmsprop_init": v0}
+                    out.append(_cell("B", factors, over))
+    for mu in (0.05, 0.5):  # C
+        for shaping in ("potential", "progress"):
+            out.append(_cell("C", {"mu": mu, "shaping": shaping}, [*base, f"mu={mu}", f"reward.shaping={shaping}"]))
+    for switch in (250, 500, 1000, 2000):  # D
+        over = [*base[1:], "variant=changeable", "variant.mu=0.05", f"variant.mu_switch_step={switch}"]
+        out.append(_cell("D", {"mu": 0.05, "mu_switch_step": switch}, over))
+    for variant in ("mu1e6", "changeable"):
+        out.append(_cell("D", {"variant": variant}, [*base[1:], f"variant={variant}"]))
+    for env_map, map_seed in (("ring30", 0), ("corridor30", 0), ("corridor30", 1), ("corridor30", 2)):  # E
+        for segments in (8, 16, 32):
+            for mu in (0.0, 0.05):
+                factors = {"map": env_map, "map_seed": map_seed, "segments": segments, "mu": mu}
+                over = [*base, f"env.map={env_map}", f"env.map_seed={map_seed}", f"env.segments={segments}", f"mu={mu}"]
+                out.append(_cell("E", factors, over))
+    return out
+
+
+def run_cell(cell: Cell, seeds: int, sweep: Path) -> tuple[str, float]:
+    """Train (or report) one cell's seeds in one batched job; its name and wall seconds."""
+    import dqn_patrol
+
+    t0 = time.perf_counter()
+    dqn_patrol.train([*cell.overrides, "seed=0", f"train.num_seeds={seeds}"], run_dir=sweep / cell.name)
+    return cell.name, time.perf_counter() - t0
+
+
+def run(todo: list[Cell], seeds: int, sweep: Path, jobs: int) -> None:
+    start = time.perf_counter()
+    print(f"study: {len(todo)} cells x {seeds} seeds into {sweep}, {jobs} at a time", file=sys.stderr, flush=True)
+    with ProcessPoolExecutor(max_workers=jobs) as pool:
+        futures = [pool.submit(run_cell, cell, seeds, sweep) for cell in todo]
+        for done, future in enumerate(as_completed(futures), 1):
+            name, seconds = future.result()
+            elapsed = time.perf_counter() - start
+            print(
+                f"  [{done}/{len(todo)}] {name}: {seconds:.0f} s (study {elapsed:.0f} s)", file=sys.stderr, flush=True
+            )
+
+
+# ---------------------------------------------------------------------------------------------- statistics
+
+
+def interval(arms: list[np.ndarray], statistic: Callable[..., float]) -> tuple[float, float]:
+    """The stratified-bootstrap 95% interval of ``statistic`` (10,000 resamples; nan where it has none)."""
+    from dqn_patrol.analysis.stats import stratified_bootstrap_ci
+
+    _, ci = stratified_bootstrap_ci(arms, statistic)
+    return ci if ci is not None else (float("nan"), float("nan"))
+
+
+def steps_to_loop(runs: list[dict[str, Any]], budget: int) -> tuple[np.ndarray, np.ndarray]:
+    """Learning steps to the first greedy loop, censored runs at the budget, and whether each was observed."""
+    observed = np.array([r["first_greedy_loop_learn_step"] is not None for r in runs])
+    times = np.array([r["first_greedy_loop_learn_step"] or budget for r in runs], dtype=float)
+    return times, observed
+
+
+# ------------------------------------------------------------------------------------------------- reading
+
+
+def read_cell(cell: Cell, seeds: int, sweep: Path, horizon: int) -> list[dict[str, Any]]:
+    runs = []
+    for s in range(seeds):
+        d = sweep / cell.name / (f"seed{s}" if seeds > 1 else "")
+        m = json.loads((d / "metrics.json").read_text())
+        losses = np.load(d / "losses.npy")
+        m["loss_auc"] = float(losses[:horizon].mean()) if len(losses) >= horizon else None
+        runs.append(m)
+    return runs
+
+
+def summarise(cell: Cell, runs: list[dict[str, Any]], budget: int) -> dict[str, Any]:
+    from dqn_patrol.analysis.censored import censored_iqm
+    from dqn_patrol.analysis.stats import clopper_pearson, iqm
+
+    n = len(runs)
+    times, observed = steps_to_loop(runs, budget)
+    completed = int(observed.sum())
+    low, high = clopper_pearson(completed, n)
+    iqm_low, iqm_high = interval([times], iqm)
+    aucs = [r["loss_auc"] for r in runs if r["loss_auc"] is not None]
+    return {
+        "part": cell.part,
+        "cell": cell.name,
+        **cell.factors,
+        "n_seeds": n,
+        "completed": completed,
+        "completion_rate": round(completed / n, 4),
+        "completion_low": round(low, 4),
+        "completion_high": round(high, 4),
+        "iqm_steps_to_first_loop": round(iqm(times), 1),
+        "iqm_is_lower_bound": censored_iqm(times, observed).n_censored_inside > 0,
+        "iqm_low": round(iqm_low, 1),
+        "iqm_high": round(iqm_high, 1),
+        "censored": n - completed,
+        "loss_auc": round(float(np.mean(aucs)), 6) if len(aucs) == n else None,
+        "final_loss": round(float(np.mean([r["final_loss"] for r in runs])), 6),
+    }
+
+
+# -------------------------------------------------------------------------------------------------- report
+
+
+def _pct(lo: float, hi: float) -> str:
+    return f"[{100 * lo:.0f}%, {100 * hi:.0f}%]"
+
+
+def _row(r: dict[str, Any]) -> str:
+    return (
+        f"{r['completed']}/{r['n_seeds']} | {_pct(r['completion_low'], r['completion_high'])} | "
+        f"{r['iqm_steps_to_first_loop']:,.0f} [{r['iqm_low']:,.0f}, {r['iqm_high']:,.0f}]"
+    )
+
+
+def part_a(rows: list[dict[str, Any]], out: Path) -> list[str]:
+    a = [r for r in rows if r["part"] == "A"]
+    lines = [
+        "## A. The loitering boundary",
+        "",
+        "Prediction: with eq. (7), loitering on safe cells is optimal when mu / (1 - gamma) > 1.",
+        "",
+        "| gamma | mu | mu / (1 - gamma) | completed | 95% CI | IQM learning steps to first loop [95% CI] |",
+        "|---|---|---|---|---|---|",
+    ]
+    for r in a:
+        ratio = r["mu"] / (1 - r["gamma"])
+        lines.append(f"| {r['gamma']:g} | {r['mu']:g} | {ratio:.2f} | {_row(r)} |")
+    below = [r for r in a if r["mu"] / (1 - r["gamma"]) < 1 - 1e-9]
+    above = [r for r in a if r["mu"] / (1 - r["gamma"]) > 1 + 1e-9]
+    from dqn_patrol.analysis.stats import clopper_pearson, fisher_exact
+
+    def done(rs: list[dict[str, Any]]) -> int:
+        return sum(r["completed"] for r in rs)
+
+    def total(rs: list[dict[str, Any]]) -> int:
+        return sum(r["n_seeds"] for r in rs)
+
+    if below and above:
+        lo_b, hi_b = clopper_pearson(done(below), total(below))
+        lo_a, hi_a = clopper_pearson(done(above), total(above))
+        lines += [
+            "",
+            f"Below the threshold ({len(below)} cells): {done(below)}/{total(below)} runs completed the loop "
+            f"{_pct(lo_b, hi_b)}; above it ({len(above)} cells): {done(above)}/{total(above)} {_pct(lo_a, hi_a)} "
+            f"(Fisher's exact test: p = {fisher_exact(done(below), total(below), done(above), total(above)):.3g}).",
+        ]
+    plot_boundary(a, out / "boundary.png")
+    return [*lines, "", "![completion against mu / (1 - gamma)](boundary.png)", ""]
+
+
+def plot_boundary(rows: list[dict[str, Any]], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7, 4.2))
+    for gamma, marker in ((0.9, "o"), (0.95, "s")):
+        pts = sorted((r for r in rows if r["gamma"] == gamma), key=lambda r: r["mu"])
+        x = np.array([r["mu"] / (1 - gamma) for r in pts])
+        y = np.array([r["completion_rate"] for r in pts])
+        err = np.array(
+            [
+                [r["completion_rate"] - r["completion_low"] for r in pts],
+                [r["completion_high"] - r["completion_rate"] for r in pts],
+            ]
+        )
+        ax.errorbar(x, y, yerr=err, marker=marker, capsize=3, label=f"gamma = {gamma:g}")
+    ax.axvline(1.0, color="tab:red", ls="--", label="predicted threshold: mu = 1 - gamma")
+    ax.set_xscale("symlog", linthresh=0.2)
+    ax.set_xlabel("mu / (1 - gamma)")
+    ax.set_ylabel("share of seeds completing the loop")
+    ax.set_ylim(-0.05, 1.05)
+    ax.legend(loc="lower left", fontsize=8)
+    ax.set_title("The loitering boundary (95% exact intervals)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def part_b(rows: list[dict[str, Any]], runs: dict[str, list[dict[str, Any]]], horizon: int) -> list[str]:
+    b = [r for r in rows if r["part"] == "B"]
+    lines = [
+        "## B. Tutorial fidelity: which choice gives the paper's loss ratio",
+        "",
+        f"Every run to the same horizon; loss AUC = the mean loss over learning steps 1..{horizon:,} (the "
+        "tutorial's logged cost is this divided by the number of actions: the ratio is the same). Ratio: mu = 0.5 "
+        "over mu = 0, seed s against seed s (paired bootstrap, 95%). The paper's Table 2 gives "
+        f"{PAPER_LOSS_RATIO:.2f} (0.040 / 0.030); its text says about 0.75.",
+        "",
+        "| mask_terminal | network | rmsprop_init | loss AUC, mu = 0 | loss AUC, mu = 0.5 | ratio [95% CI] | "
+        "completed, mu = 0 / 0.5 |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for r0 in (r for r in b if r["mu"] == 0.0):
+        key = (r0["mask_terminal"], r0["network"], r0["rmsprop_init"])
+        r5 = next(r for r in b if r["mu"] == 0.5 and (r["mask_terminal"], r["network"], r["rmsprop_init"]) == key)
+        x = np.array([m["loss_auc"] for m in runs[r0["cell"]]], dtype=float)
+        y = np.array([m["loss_auc"] for m in runs[r5["cell"]]], dtype=float)
+        ratio = float(y.mean() / x.mean())
+        lo, hi = interval([np.stack([x, y], axis=1)], lambda xy: float(xy[:, 1].mean() / xy[:, 0].mean()))  # paired
+        lines.append(
+            f"| {key[0]} | {key[1]} | {key[2]:g} | {x.mean():.4f} | {y.mean():.4f} | "
+            f"{ratio:.2f} [{lo:.2f}, {hi:.2f}] | "
+            f"{r0['completed']}/{r0['n_seeds']} / {r5['completed']}/{r5['n_seeds']} |"
+        )
+    return [*lines, ""]
+
+
+def part_c(rows: list[dict[str, Any]]) -> list[str]:
+    ref = {r["mu"]: r for r in rows if r["part"] == "A" and r["gamma"] == 0.9}
+    lines = [
+        "## C. Potential-based shaping",
+        "",
+        "Theory (Ng et al. 1999): with F = gamma Phi(s') - Phi(s) the optimal policy is mu = 0's, so shaping "
+        "should complete the loop as mu = 0 does, where eq. (7)'s bonus at mu = 0.5 does not.",
+        "",
+        "| mu | reward | completed | 95% CI | IQM learning steps to first loop [95% CI] |",
+        "|---|---|---|---|---|",
+        f"| 0 | eq. (7) | {_row(ref[0.0])} |",
+    ]
+    for mu in (0.05, 0.5):
+        lines.append(f"| {mu:g} | eq. (7) (bonus) | {_row(ref[mu])} |")
+        for r in (r for r in rows if r["part"] == "C" and r["mu"] == mu):
+            lines.append(f"| {mu:g} | shaping: {r['shaping']} | {_row(r)} |")
+    return [*lines, ""]
+
+
+def part_d(rows: list[dict[str, Any]], runs: dict[str, list[dict[str, Any]]], budget: int) -> list[str]:
+    d = [r for r in rows if r["part"] == "D"]
+    never = next(r for r in rows if r["part"] == "A" and r["gamma"] == 0.9 and r["mu"] == 0.05)
+    lines = [
+        "## D. Changeable mu",
+        "",
+        "| schedule | completed | 95% CI | IQM learning steps to first loop [95% CI] |",
+        "|---|---|---|---|",
+        f"| mu = 0.05, never switched | {_row(never)} |",
+    ]
+    for r in (r for r in d if "mu_switch_step" in r and r.get("mu_switch_step")):
+        lines.append(f"| mu = 0.05, 0 from learning step {r['mu_switch_step']} | {_row(r)} |")
+    aa = {r["variant"]: r for r in d if r.get("variant")}
+    if len(aa) == 2:
+        from dqn_patrol.analysis.stats import paired_median_ratio, sign_test
+
+        t = {v: steps_to_loop(runs[aa[v]["cell"]], budget)[0] for v in aa}
+        same = int(np.sum(t["mu1e6"] == t["changeable"]))
+        ratio, paired = paired_median_ratio(t["mu1e6"], t["changeable"])
+        lo, hi = paired if paired is not None else (float("nan"), float("nan"))
+        lo_u, hi_u = interval([t["mu1e6"], t["changeable"]], lambda a, b: float(np.median(b) / np.median(a)))
+        below, above, p = sign_test(t["mu1e6"], t["changeable"])
+        lines += [
+            f"| mu1e6 (the A/A control's first arm) | {_row(aa['mu1e6'])} |",
+            f"| changeable (1e-6, then 0 from step 500) | {_row(aa['changeable'])} |",
+            "",
+            f"A/A control: changeable over mu1e6, median learning steps to the first loop: {ratio:.2f}, paired "
+            f"95% CI [{lo:.2f}, {hi:.2f}], unpaired [{lo_u:.2f}, {hi_u:.2f}]; {same} of {len(t['mu1e6'])} seeds "
+            f"reach their first loop at the same learning step in both; sign test on the pairs: changeable sooner "
+            f"in {above}, later in {below}, p = {p:.3g}.",
+        ]
+    return [*lines, ""]
+
+
+def part_e(rows: list[dict[str, Any]]) -> list[str]:
+    lines = [
+        "## E. Generality: maps, segments, mu",
+        "",
+        "| map | map_seed | segments | mu | completed | 95% CI | IQM learning steps to first loop [95% CI] |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for r in (r for r in rows if r["part"] == "E"):
+        lines.append(f"| {r['map']} | {r['map_seed']} | {r['segments']} | {r['mu']:g} | {_row(r)} |")
+    return [*lines, ""]
+
+
+def report(seeds: int, sweep: Path, out: Path, todo: list[Cell], env_steps: int) -> None:
+    from dqn_patrol.analysis.stats import small_sample_warning
+
+    budget = (env_steps - 200) // 5  # the learning steps of a run that uses its whole budget
+    horizon = min(HORIZON, budget)  # part B's loss AUC (a smoke run's budget may be shorter)
+    runs = {cell.name: read_cell(cell, seeds, sweep, horizon) for cell in todo}
+    rows = [summarise(cell, runs[cell.name], budget) for cell in todo]
+    out.mkdir(parents=True, exist_ok=True)
+    columns = list(dict.fromkeys(k for r in rows for k in r))
+    with (out / "cells.csv").open("w", newline="") as fh:
+        writer = csv.DictWriter(fh, fieldnames=columns)
+        writer.writeheader()
+        writer.writerows(rows)
+    small = (
+        f" **With {seeds} seeds a cell the intervals mean little.**" if small_sample_warning(np.arange(seeds)) else ""
+    )
+    lines = [
+        "# The study (`make study`)",
+        "",
+        f"{len(todo)} cells x {seeds} seeds (seeds 0..{seeds - 1} in every cell), plain DQN on ring30 unless "
+        f"stated, {env_steps:,} env steps a run at most. Completed: the greedy patrol completed the loop before the "
+        "budget (exact Clopper-Pearson 95% interval). Learning steps to the first greedy loop: a run that never "
+        "completed one counts at the budget (censored), summarised by the interquartile mean with a 95% "
+        f"percentile-bootstrap interval (10,000 resamples).{small}",
+        "",
+    ]
+    parts = {r["part"] for r in rows}
+    if "A" in parts:
+        lines += part_a(rows, out)
+    if "B" in parts:
+        lines += part_b(rows, runs, horizon)
+    if "C" in parts and "A" in parts:
+        lines += part_c(rows)
+    if "D" in parts and "A" in parts:
+        lines += part_d(rows, runs, budget)
+    if "E" in parts:
+        lines += part_e(rows)
+    (out / "study.md").write_text("\n".join(lines))
+    print("\n".join(lines))
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(prog="python -m experiments.study", description=__doc__.splitlines()[0])
+    parser.add_argument("--seeds", type=int, default=SEEDS)
+    parser.add_argument("--jobs", type=int, default=2, help="cells trained at once (one per core)")
+    parser.add_argument("--parts", default="ABCDE", help="which parts to run, e.g. A or AC")
+    parser.add_argument("--budget", type=int, default=BUDGET, help="env steps a run (smaller: a smoke run)")
+    parser.add_argument("--sweep", type=Path, default=None, help="default multirun/study/seeds<S>")
+    parser.add_argument("--out", type=Path, default=None, help="default experiments/study for the full study")
+    args = parser.parse_args(argv)
+    if args.seeds < 1 or args.jobs < 1 or args.budget < 1 or not set(args.parts) <= set("ABCDE"):
+        print("error: --seeds, --jobs and --budget must be >= 1, --parts letters of ABCDE", file=sys.stderr)
+        sys.exit(2)
+    todo = [c for c in cells(args.budget) if c.part in args.parts]
+    sweep = args.sweep or SWEEP / f"seeds{args.seeds}" / f"budget{args.budget}"
+    full = args.seeds == SEEDS and set(args.parts) == set("ABCDE") and args.budget == BUDGET
+    out = args.out or (OUT if full else sweep / "report")
+    run(todo, args.seeds, sweep, args.jobs)
+    report(args.seeds, sweep, out, todo, args.budget)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,49 @@
+"""``make study`` in a smoke run: every part it runs is reported, a rerun trains nothing, seeds are common."""
+
+from __future__ import annotations
+
+import csv
+import json
+import subprocess
+
+import pytest
+
+from experiments.study import cells
+from tests.conftest import PYTHON, ROOT
+
+
+def test_every_cell_is_named_by_its_factors_and_the_parts_are_the_study_s():
+    grid = cells()
+    assert len({c.name for c in grid}) == len(grid) == 66
+    assert {p: sum(c.part == p for c in grid) for p in "ABCDE"} == {"A": 16, "B": 16, "C": 4, "D": 6, "E": 24}
+    a = [c for c in grid if c.part == "A"]
+    assert {(c.factors["mu"], c.factors["gamma"]) for c in a} == {
+        (mu, g) for mu in (0.0, 0.02, 0.05, 0.08, 0.1, 0.12, 0.2, 0.5) for g in (0.9, 0.95)
+    }
+    assert all("train.stop_on_loop=false" in c.overrides for c in grid if c.part == "B")  # a fixed horizon
+
+
+@pytest.mark.slow
+def test_a_smoke_study_reports_its_cells_and_a_rerun_trains_nothing(tmp_path):
+    sweep, out = tmp_path / "sweep", tmp_path / "report"
+    cmd = [PYTHON, "-m", "experiments.study", "--seeds", "2", "--budget", "700", "--parts", "ACD"]
+    cmd += ["--sweep", str(sweep), "--out", str(out)]
+    proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=900)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    rows = list(csv.DictReader((out / "cells.csv").open()))
+    assert len(rows) == 16 + 4 + 6 and all(r["n_seeds"] == "2" for r in rows)
+    assert {"mu", "gamma", "completion_rate", "completion_low", "iqm_steps_to_first_loop", "shaping"} <= set(rows[0])
+    md = (out / "study.md").read_text()
+    assert "## A. The loitering boundary" in md and "## C." in md and "A/A control" in md
+    assert "With 2 seeds a cell the intervals mean little" in md  # the report says so
+    assert (out / "boundary.png").stat().st_size > 1000
+    # common seeds: seed s of the A/A pair shares its run up to the switch at learning step 500 (past this budget)
+    for s in (0, 1):
+        a, b = (
+            json.loads((sweep / name / f"seed{s}" / "metrics.json").read_text())
+            for name in ("D_variantmu1e6", "D_variantchangeable")
+        )
+        assert a["final_loss"] == b["final_loss"] and a["total_training_steps"] == b["total_training_steps"] == 100
+    again = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=900)
+    assert again.returncode == 0 and again.stderr.count("already finished") == 2 * 26
+    assert (out / "study.md").read_text() == md
