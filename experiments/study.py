@@ -191,22 +191,49 @@ def _row(r: dict[str, Any]) -> str:
     )
 
 
+def route_steps() -> list[int]:
+    """ring30's steps from one target to the next along the route (its 16 segments)."""
+    from dqn_patrol.env import PatrolRingEnv
+
+    env = PatrolRingEnv()
+    return np.diff([0, *env.route.targets]).tolist()
+
+
+def refined_threshold(gamma: float, k: float) -> float:
+    """mu above which loitering beats heading for a target k steps away when the cells before it pay no bonus.
+
+    ring30's route hugs the core, so its cells (and the targets) touch an obstacle and earn no mu: from a safe
+    cell, heading for the target is worth about gamma^(k-1) (the +1, discounted), loitering mu / (1 - gamma).
+    """
+    return (1 - gamma) * gamma ** (k - 1)
+
+
 def part_a(rows: list[dict[str, Any]], out: Path) -> list[str]:
+    from dqn_patrol.analysis.stats import clopper_pearson, fisher_exact
+
     a = [r for r in rows if r["part"] == "A"]
+    steps = route_steps()
+    k = float(np.median(steps))
     lines = [
         "## A. The loitering boundary",
         "",
-        "Prediction: with eq. (7), loitering on safe cells is optimal when mu / (1 - gamma) > 1.",
+        "Prediction 1 (every cell safe): loitering on safe cells is optimal when mu / (1 - gamma) > 1, whatever "
+        "the distance to the target. Prediction 2 (ring30 as it is): the route hugs the core, so the cells "
+        "before a target pay no bonus; from a safe cell, heading for a target k steps away is then worth about "
+        f"gamma^(k-1) against mu / (1 - gamma) for loitering, and loitering wins when mu > (1 - gamma) "
+        f"gamma^(k-1). On ring30 the targets are {min(steps)}-{max(steps)} steps apart (median {k:g}), which puts "
+        f"the threshold at mu = {refined_threshold(0.9, k):.3f} for gamma = 0.9 and "
+        f"{refined_threshold(0.95, k):.3f} for gamma = 0.95.",
         "",
-        "| gamma | mu | mu / (1 - gamma) | completed | 95% CI | IQM learning steps to first loop [95% CI] |",
-        "|---|---|---|---|---|---|",
+        "| gamma | mu | mu / (1 - gamma) | loitering predicted (1 / 2) | completed | 95% CI | "
+        "IQM learning steps to first loop [95% CI] |",
+        "|---|---|---|---|---|---|---|",
     ]
     for r in a:
         ratio = r["mu"] / (1 - r["gamma"])
-        lines.append(f"| {r['gamma']:g} | {r['mu']:g} | {ratio:.2f} | {_row(r)} |")
-    below = [r for r in a if r["mu"] / (1 - r["gamma"]) < 1 - 1e-9]
-    above = [r for r in a if r["mu"] / (1 - r["gamma"]) > 1 + 1e-9]
-    from dqn_patrol.analysis.stats import clopper_pearson, fisher_exact
+        one = "yes" if ratio > 1 + 1e-9 else "no"
+        two = "yes" if r["mu"] > refined_threshold(r["gamma"], k) else "no"
+        lines.append(f"| {r['gamma']:g} | {r['mu']:g} | {ratio:.2f} | {one} / {two} | {_row(r)} |")
 
     def done(rs: list[dict[str, Any]]) -> int:
         return sum(r["completed"] for r in rs)
@@ -214,20 +241,28 @@ def part_a(rows: list[dict[str, Any]], out: Path) -> list[str]:
     def total(rs: list[dict[str, Any]]) -> int:
         return sum(r["n_seeds"] for r in rs)
 
-    if below and above:
-        lo_b, hi_b = clopper_pearson(done(below), total(below))
-        lo_a, hi_a = clopper_pearson(done(above), total(above))
-        lines += [
-            "",
-            f"Below the threshold ({len(below)} cells): {done(below)}/{total(below)} runs completed the loop "
-            f"{_pct(lo_b, hi_b)}; above it ({len(above)} cells): {done(above)}/{total(above)} {_pct(lo_a, hi_a)} "
-            f"(Fisher's exact test: p = {fisher_exact(done(below), total(below), done(above), total(above)):.3g}).",
-        ]
-    plot_boundary(a, out / "boundary.png")
+    lines.append("")
+    for label, loiters in (
+        ("prediction 1", lambda r: r["mu"] / (1 - r["gamma"]) > 1 + 1e-9),
+        ("prediction 2", lambda r: r["mu"] > refined_threshold(r["gamma"], k)),
+    ):
+        below = [r for r in a if not loiters(r) and r["mu"] > 0]  # mu = 0 has no bonus to loiter for
+        above = [r for r in a if loiters(r)]
+        if below and above:
+            lo_b, hi_b = clopper_pearson(done(below), total(below))
+            lo_a, hi_a = clopper_pearson(done(above), total(above))
+            p = fisher_exact(done(below), total(below), done(above), total(above))
+            lines.append(
+                f"- By {label}: where loitering should not pay (mu > 0, {len(below)} cells) "
+                f"{done(below)}/{total(below)} runs completed the loop {_pct(lo_b, hi_b)}; where it should "
+                f"({len(above)} cells) {done(above)}/{total(above)} {_pct(lo_a, hi_a)} (Fisher's exact test "
+                f"p = {p:.2g})."
+            )
+    plot_boundary(a, out / "boundary.png", k)
     return [*lines, "", "![completion against mu / (1 - gamma)](boundary.png)", ""]
 
 
-def plot_boundary(rows: list[dict[str, Any]], path: Path) -> None:
+def plot_boundary(rows: list[dict[str, Any]], path: Path, k: float) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -245,7 +280,15 @@ def plot_boundary(rows: list[dict[str, Any]], path: Path) -> None:
             ]
         )
         ax.errorbar(x, y, yerr=err, marker=marker, capsize=3, label=f"gamma = {gamma:g}")
-    ax.axvline(1.0, color="tab:red", ls="--", label="predicted threshold: mu = 1 - gamma")
+    ax.axvline(1.0, color="tab:red", ls="--", label="prediction 1: mu = 1 - gamma")
+    for gamma, style in ((0.9, ":"), (0.95, "-.")):
+        mu_star = refined_threshold(gamma, k)
+        ax.axvline(
+            mu_star / (1 - gamma),
+            color="tab:purple",
+            ls=style,
+            label=f"prediction 2, gamma = {gamma:g}: mu = {mu_star:.3f}",
+        )
     ax.set_xscale("symlog", linthresh=0.2)
     ax.set_xlabel("mu / (1 - gamma)")
     ax.set_ylabel("share of seeds completing the loop")

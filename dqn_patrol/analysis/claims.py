@@ -1,4 +1,10 @@
-"""The claims of section 4.3, each measured as a ratio of group means with a bootstrap interval, and its verdict."""
+"""The claims of section 4.3, each re-tested on the column its percentage came from, with its test and verdict.
+
+The paper's "about 40% faster" and "about 30% faster" match its total-training-steps row (3100 / 5500 = 0.56 and
+1800 / 2600 = 0.69), not its convergence-steps row; "faster" is tested on the task's own measure, learning steps
+to the first greedy loop, right-censored at the run's end. Changeable mu and mu = 1e-6 share seed s's trajectory up
+to the switch, so that claim is tested on pairs of seeds; the others compare independent groups.
+"""
 
 from __future__ import annotations
 
@@ -6,8 +12,18 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
+import numpy as np
+
 from dqn_patrol.analysis.jobs import Job, group_values
-from dqn_patrol.analysis.stats import bootstrap_ratio
+from dqn_patrol.analysis.stats import (
+    bootstrap_ratio,
+    clopper_pearson,
+    fisher_exact,
+    paired_median_ratio,
+    sign_test,
+    small_sample_warning,
+    stratified_bootstrap_ci,
+)
 
 
 def verdict(ci: tuple[float, float] | None, claimed: float | None, direction: str) -> str:
@@ -35,6 +51,8 @@ class Claim:
     n: str
     claimed: float | None
     direction: str
+    test: str = "ratio of means, unpaired percentile bootstrap"
+    warning: str | None = None
 
     @property
     def verdict(self) -> str:
@@ -54,38 +72,106 @@ def mean_loss_common_horizon(jobs: Sequence[Job], groups: Sequence[str]) -> tupl
     return out, horizon
 
 
+def _by_seed(jobs: Sequence[Job], group: str, key: str) -> dict[int, float]:
+    return {
+        j.seed: float(j.value(key))
+        for j in jobs
+        if j.finished and j.group == group and j.seed is not None and j.value(key) is not None
+    }
+
+
 def claims(jobs: Sequence[Job], resamples: int, seed: int) -> list[Claim]:
-    """Section 4.3's claims, each as a ratio of group means with a bootstrap interval."""
+    """Section 4.3's claims, each on the measure and column it came from, with its test."""
+
+    def v(group: str, key: str) -> list[float]:
+        return group_values(jobs, group, key)
 
     def ratio_claim(
         label: str, paper: str, op: str, num: list[float], den: list[float], claimed: float | None, direction: str
     ) -> Claim:
         r, ci = bootstrap_ratio(num, den, resamples=resamples, seed=seed)
-        return Claim(label, paper, op, r, ci, f"{len(num)} / {len(den)}", claimed, direction)
+        return Claim(
+            label,
+            paper,
+            op,
+            r,
+            ci,
+            f"{len(num)} / {len(den)}",
+            claimed,
+            direction,
+            warning=small_sample_warning(num, den),
+        )
 
-    def v(group: str, key: str) -> list[float]:
-        return group_values(jobs, group, key)
+    def steps_claim(label: str, paper: str, num: str, den: str, claimed: float, paired: bool) -> Claim:
+        """Median learning steps to the first greedy loop (censored runs at their end), num / den."""
+        a, b = _by_seed(jobs, den, TO_LOOP), _by_seed(jobs, num, TO_LOOP)
+        op = f"median {CENSORED}, {num} / {den}"
+        if paired:
+            seeds = sorted(set(a) & set(b))
+            x, y = np.array([a[s] for s in seeds]), np.array([b[s] for s in seeds])
+            if len(seeds) == 0:
+                return Claim(label, paper, op, math.nan, None, "0 pairs", claimed, "<", "paired", "no pairs")
+            ratio, ci = paired_median_ratio(x, y, resamples=resamples, seed=seed)
+            below, above, p = sign_test(x, y)
+            test = f"paired by seed: bootstrap of pairs; sign test {above} faster / {below} slower, p = {p:.2g}"
+            return Claim(
+                label, paper, op, ratio, ci, f"{len(seeds)} pairs", claimed, "<", test, small_sample_warning(x, y)
+            )
+        x, y = np.array(list(a.values())), np.array(list(b.values()))
+        if len(x) == 0 or len(y) == 0:
+            return Claim(label, paper, op, math.nan, None, f"{len(y)} / {len(x)}", claimed, "<", "unpaired", "no runs")
+        ratio, ci = stratified_bootstrap_ci(
+            [y, x], lambda q, r: float(np.median(q) / np.median(r)), resamples=resamples, seed=seed
+        )
+        test = "unpaired: stratified bootstrap of each group's runs"
+        return Claim(
+            label, paper, op, ratio, ci, f"{len(y)} / {len(x)}", claimed, "<", test, small_sample_warning(x, y)
+        )
+
+    def completion_claim() -> Claim:
+        num, den = v("mu05", "greedy_loop_completed"), v("dqn", "greedy_loop_completed")
+        k1, n1, k2, n2 = int(sum(num)), len(num), int(sum(den)), len(den)
+        if not n1 or not n2:
+            return Claim("(d')", "ratio < 1", "completion", math.nan, None, f"{n1} / {n2}", None, "<", "", "no runs")
+        p = fisher_exact(k1, n1, k2, n2)
+        (lo1, hi1), (lo2, hi2) = clopper_pearson(k1, n1), clopper_pearson(k2, n2)
+        ratio = (k1 / n1) / (k2 / n2) if k2 else math.nan
+        # The verdict's interval: the ratio's exact bounds from the two exact intervals (conservative).
+        ci = (lo1 / hi2 if hi2 else math.nan, hi1 / lo2 if lo2 else math.inf)
+        test = (
+            f"completion {k1}/{n1} [{lo1:.0%}, {hi1:.0%}] against {k2}/{n2} [{lo2:.0%}, {hi2:.0%}] (exact); "
+            f"Fisher's exact test p = {p:.2g}"
+        )
+        return Claim(
+            "(d') μ = 0.5 disturbs later learning: fewer completed patrols",
+            "ratio < 1",
+            "greedy loop-completion rate at the end of training, mu05 / dqn",
+            ratio,
+            ci,
+            f"{n1} / {n2}",
+            None,
+            "<",
+            test,
+            small_sample_warning(num, den) if n1 < 5 or n2 < 5 else None,
+        )
 
     common, horizon = mean_loss_common_horizon(jobs, ["mu05", "dqn"])
-    censored = "learning steps to the first greedy loop (a run that never completed one: its total, a lower bound)"
     return [
-        ratio_claim(
-            "(a) changeable μ converges ~40% faster than μ = 1e-6",
-            "ratio ≈ 0.6 (Table 2: 600/750 = 0.8)",
-            "convergence steps, changeable / mu1e6",
-            v("changeable", "convergence_step"),
-            v("mu1e6", "convergence_step"),
-            0.6,
-            "<",
+        steps_claim(
+            "(a) changeable μ trains ~40% faster than μ = 1e-6",
+            "total training steps 3100 / 5500 = 0.56",
+            "changeable",
+            "mu1e6",
+            3100 / 5500,
+            paired=True,
         ),
-        ratio_claim(
-            "(b) the improved algorithm (μ = 0.5) converges ~30% faster than DQN",
-            "ratio ≈ 0.7 (Table 2: 1500/2000 = 0.75)",
-            "convergence steps, mu05 / dqn",
-            v("mu05", "convergence_step"),
-            v("dqn", "convergence_step"),
-            0.7,
-            "<",
+        steps_claim(
+            "(b) the improved algorithm (μ = 0.5) trains ~30% faster than DQN",
+            "total training steps 1800 / 2600 = 0.69",
+            "mu05",
+            "dqn",
+            1800 / 2600,
+            paired=False,
         ),
         ratio_claim(
             "(c) its average loss is ~25% smaller under the same training times",
@@ -105,31 +191,9 @@ def claims(jobs: Sequence[Job], resamples: int, seed: int) -> list[Claim]:
             None,
             ">",
         ),
-        ratio_claim(
-            "(d') μ = 0.5 disturbs later learning: fewer completed patrols",
-            "ratio < 1",
-            "greedy loop-completion rate at the end of training, mu05 / dqn",
-            v("mu05", "greedy_loop_completed"),
-            v("dqn", "greedy_loop_completed"),
-            None,
-            "<",
-        ),
-        ratio_claim(
-            "(a') as (a), task-level: learning steps to the first greedy loop",
-            "ratio ≈ 0.6",
-            f"{censored}, changeable / mu1e6",
-            v("changeable", "learn_steps_to_loop_or_end"),
-            v("mu1e6", "learn_steps_to_loop_or_end"),
-            0.6,
-            "<",
-        ),
-        ratio_claim(
-            "(b') as (b), task-level: learning steps to the first greedy loop",
-            "ratio ≈ 0.7",
-            f"{censored}, mu05 / dqn",
-            v("mu05", "learn_steps_to_loop_or_end"),
-            v("dqn", "learn_steps_to_loop_or_end"),
-            0.7,
-            "<",
-        ),
+        completion_claim(),
     ]
+
+
+TO_LOOP = "learn_steps_to_loop_or_end"
+CENSORED = "learning steps to the first greedy loop (a run that never completed one: censored at its end)"

@@ -107,20 +107,28 @@ def _claims_section(jobs: Sequence[Job], resamples: int, seed: int) -> list[str]
     lines = [
         "## Claims of section 4.3",
         "",
-        "Ratios of group means; the interval resamples both groups' runs independently. Verdict: supported when"
-        " the interval excludes 1 on the claimed side; not supported when it lies on the other side, or holds 1"
-        " but excludes the claimed value; inconclusive otherwise.",
+        'Each claim on the column its percentage came from: the paper\'s "about 40%" and "about 30% faster" are'
+        " its total-training-steps ratios (3100 / 5500, 1800 / 2600), tested here on learning steps to the first"
+        " greedy loop, the task's own measure, with runs that never completed one censored at their end. The"
+        " test column says how each interval was made (changeable μ and μ = 1e-6 share each seed's run up to the"
+        " switch: pairs). Verdict: supported when the interval excludes 1 on the claimed side; not supported when"
+        " it lies on the other side, or holds 1 but excludes the claimed value; inconclusive otherwise.",
         "",
-        "| Claim | Paper | Ours: measured as | Ratio | 95% CI | n | Claimed value in CI | Verdict |",
-        "|---|---|---|---|---|---|---|---|",
+        "| Claim | Paper | Ours: measured as | Ratio | 95% CI | n | Claimed value in CI | Test | Verdict |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
+    warnings = []
     for c in claims(jobs, resamples, seed):
         inside = "" if c.claimed is None or c.ci is None else ("yes" if c.ci[0] <= c.claimed <= c.ci[1] else "no")
         ratio = f"{c.ratio:.3g}" if math.isfinite(c.ratio) else "n/a"
         lines.append(
             f"| {c.label} | {c.paper} | {c.operationalisation} | {ratio} | {_fmt_ci(c.ci)} | {c.n} | {inside} | "
-            f"{c.verdict} |"
+            f"{c.test} | {c.verdict} |"
         )
+        if c.warning:
+            warnings.append(f"- {c.label.split(' ', 1)[0]}: {c.warning}; its interval means little.")
+    if warnings:
+        lines += ["", "**Too few runs for some intervals:**", "", *warnings]
     return lines
 
 

@@ -414,7 +414,9 @@ class Training:
         """A timed checkpoint is due: ``train.checkpoint_every_s`` since the last, and at least 50 times as long
         as that save took, so that saving costs a run at most 2% (a batch of 32 memories takes seconds to write)."""
         every = self.cfg.train.checkpoint_every_s
-        return bool(every) and time.perf_counter() - self.saved_at >= max(every, SAVE_COST_FACTOR * self.save_s)
+        if not every:
+            return False
+        return time.perf_counter() - self.saved_at >= max(every, SAVE_COST_FACTOR * self.save_s)
 
     def _catch_signals(self) -> dict[int, Any]:
         """SIGINT and SIGTERM ask the loop to save at the next env step and stop; a second one stops at once."""
