@@ -262,6 +262,15 @@ def part_a(rows: list[dict[str, Any]], out: Path) -> list[str]:
     return [*lines, "", "![completion against mu / (1 - gamma)](boundary.png)", ""]
 
 
+def part_a_survival(
+    rows: list[dict[str, Any]], runs: dict[str, list[dict[str, Any]]], budget: int, out: Path
+) -> list[str]:
+    cells = [r for r in rows if r["part"] == "A" and r["gamma"] == 0.9]
+    curves = [(f"mu = {r['mu']:g}", *steps_to_loop(runs[r["cell"]], budget)) for r in cells]
+    plot_survival(curves, out / "boundary_km.png", budget, "Kaplan-Meier, gamma = 0.9")
+    return ["![Kaplan-Meier curves at gamma = 0.9](boundary_km.png)", ""]
+
+
 def plot_boundary(rows: list[dict[str, Any]], path: Path, k: float) -> None:
     import matplotlib
 
@@ -329,7 +338,32 @@ def part_b(rows: list[dict[str, Any]], runs: dict[str, list[dict[str, Any]]], ho
     return [*lines, ""]
 
 
-def part_c(rows: list[dict[str, Any]]) -> list[str]:
+def plot_survival(curves: list[tuple[str, np.ndarray, np.ndarray]], path: Path, budget: int, title: str) -> None:
+    """Kaplan-Meier curves: the share of seeds that have not yet completed a greedy loop, against learning steps."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from dqn_patrol.analysis.censored import kaplan_meier
+
+    fig, ax = plt.subplots(figsize=(7, 4.2))
+    for label, times, observed in curves:
+        t, surv = kaplan_meier(times, observed)
+        ax.step(np.r_[0, t, budget], np.r_[1.0, surv, surv[-1] if len(surv) else 1.0], where="post", label=label)
+    ax.set_xlabel("learning steps")
+    ax.set_ylabel("seeds without a completed greedy loop")
+    ax.set_ylim(-0.02, 1.02)
+    ax.set_title(title)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def part_c(rows: list[dict[str, Any]], runs: dict[str, list[dict[str, Any]]], budget: int, out: Path) -> list[str]:
+    from dqn_patrol.analysis.censored import probability_of_improvement_ci
+
     ref = {r["mu"]: r for r in rows if r["part"] == "A" and r["gamma"] == 0.9}
     lines = [
         "## C. Potential-based shaping",
@@ -341,10 +375,29 @@ def part_c(rows: list[dict[str, Any]]) -> list[str]:
         "|---|---|---|---|---|",
         f"| 0 | eq. (7) | {_row(ref[0.0])} |",
     ]
+    curves = [("mu = 0, eq. (7)", *steps_to_loop(runs[ref[0.0]["cell"]], budget))]
     for mu in (0.05, 0.5):
         lines.append(f"| {mu:g} | eq. (7) (bonus) | {_row(ref[mu])} |")
+        if mu == 0.5:
+            curves.append(("mu = 0.5, eq. (7)", *steps_to_loop(runs[ref[mu]["cell"]], budget)))
         for r in (r for r in rows if r["part"] == "C" and r["mu"] == mu):
             lines.append(f"| {mu:g} | shaping: {r['shaping']} | {_row(r)} |")
+            if mu == 0.5:
+                curves.append((f"mu = 0.5, shaping: {r['shaping']}", *steps_to_loop(runs[r["cell"]], budget)))
+    lines.append("")
+    base = steps_to_loop(runs[ref[0.0]["cell"]], budget)[0]
+    for label, times, _ in curves[1:]:
+        p, ci = probability_of_improvement_ci(times, base)
+        span = f"[{ci[0]:.2f}, {ci[1]:.2f}]" if ci else "n/a"
+        lines.append(f"- P({label} reaches its first loop sooner than mu = 0) = {p:.2f} {span}.")
+    plot_survival(curves, out / "shaping_km.png", budget, "Kaplan-Meier: time to the first greedy loop")
+    lines += [
+        "",
+        "Probability of improvement: P(X < Y) + P(X = Y) / 2 over the runs of the two cells (Agarwal et al. 2021), "
+        "censored runs at the budget, with a stratified-bootstrap 95% interval.",
+        "",
+        "![Kaplan-Meier curves](shaping_km.png)",
+    ]
     return [*lines, ""]
 
 
@@ -423,10 +476,11 @@ def report(seeds: int, sweep: Path, out: Path, todo: list[Cell], env_steps: int)
     parts = {r["part"] for r in rows}
     if "A" in parts:
         lines += part_a(rows, out)
+        lines += part_a_survival(rows, runs, budget, out)
     if "B" in parts:
         lines += part_b(rows, runs, horizon)
     if "C" in parts and "A" in parts:
-        lines += part_c(rows)
+        lines += part_c(rows, runs, budget, out)
     if "D" in parts and "A" in parts:
         lines += part_d(rows, runs, budget)
     if "E" in parts:

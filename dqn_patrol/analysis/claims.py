@@ -13,6 +13,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from dqn_patrol.analysis.jobs import Job, group_values
 from dqn_patrol.analysis.stats import (
@@ -99,13 +100,22 @@ def claims(jobs: Sequence[Job], resamples: int, seed: int) -> list[Claim]:
             f"{len(num)} / {len(den)}",
             claimed,
             direction,
-            warning=small_sample_warning(num, den),
+            warning=few(num, den),
         )
+
+    def few(*arms: ArrayLike) -> str | None:
+        return small_sample_warning(*arms) if min(np.size(a) for a in arms) < 5 else None
+
+    def censoring(group: str) -> str:
+        runs = [j for j in jobs if j.finished and j.group == group]
+        n = sum(j.value("first_greedy_loop_learn_step") is None for j in runs)
+        return f"; {group}: all {n} runs censored, so the ratio is a bound" if runs and n == len(runs) else ""
 
     def steps_claim(label: str, paper: str, num: str, den: str, claimed: float, paired: bool) -> Claim:
         """Median learning steps to the first greedy loop (censored runs at their end), num / den."""
         a, b = _by_seed(jobs, den, TO_LOOP), _by_seed(jobs, num, TO_LOOP)
         op = f"median {CENSORED}, {num} / {den}"
+        note = censoring(num) + censoring(den)
         if paired:
             seeds = sorted(set(a) & set(b))
             x, y = np.array([a[s] for s in seeds]), np.array([b[s] for s in seeds])
@@ -113,20 +123,16 @@ def claims(jobs: Sequence[Job], resamples: int, seed: int) -> list[Claim]:
                 return Claim(label, paper, op, math.nan, None, "0 pairs", claimed, "<", "paired", "no pairs")
             ratio, ci = paired_median_ratio(x, y, resamples=resamples, seed=seed)
             below, above, p = sign_test(x, y)
-            test = f"paired by seed: bootstrap of pairs; sign test {above} faster / {below} slower, p = {p:.2g}"
-            return Claim(
-                label, paper, op, ratio, ci, f"{len(seeds)} pairs", claimed, "<", test, small_sample_warning(x, y)
-            )
+            test = f"paired by seed: bootstrap of pairs; sign test {above} faster / {below} slower, p = {p:.2g}{note}"
+            return Claim(label, paper, op, ratio, ci, f"{len(seeds)} pairs", claimed, "<", test, few(x, y))
         x, y = np.array(list(a.values())), np.array(list(b.values()))
         if len(x) == 0 or len(y) == 0:
             return Claim(label, paper, op, math.nan, None, f"{len(y)} / {len(x)}", claimed, "<", "unpaired", "no runs")
         ratio, ci = stratified_bootstrap_ci(
             [y, x], lambda q, r: float(np.median(q) / np.median(r)), resamples=resamples, seed=seed
         )
-        test = "unpaired: stratified bootstrap of each group's runs"
-        return Claim(
-            label, paper, op, ratio, ci, f"{len(y)} / {len(x)}", claimed, "<", test, small_sample_warning(x, y)
-        )
+        test = f"unpaired: stratified bootstrap of each group's runs{note}"
+        return Claim(label, paper, op, ratio, ci, f"{len(y)} / {len(x)}", claimed, "<", test, few(x, y))
 
     def completion_claim() -> Claim:
         num, den = v("mu05", "greedy_loop_completed"), v("dqn", "greedy_loop_completed")
@@ -152,7 +158,7 @@ def claims(jobs: Sequence[Job], resamples: int, seed: int) -> list[Claim]:
             None,
             "<",
             test,
-            small_sample_warning(num, den) if n1 < 5 or n2 < 5 else None,
+            few(num, den),
         )
 
     common, horizon = mean_loss_common_horizon(jobs, ["mu05", "dqn"])

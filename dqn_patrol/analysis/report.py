@@ -126,7 +126,7 @@ def _claims_section(jobs: Sequence[Job], resamples: int, seed: int) -> list[str]
             f"{c.test} | {c.verdict} |"
         )
         if c.warning:
-            warnings.append(f"- {c.label.split(' ', 1)[0]}: {c.warning}; its interval means little.")
+            warnings.append(f"- {c.label.split(' ', 1)[0]}: {c.warning}.")
     if warnings:
         lines += ["", "**Too few runs for some intervals:**", "", *warnings]
     return lines

@@ -325,9 +325,11 @@ class Training:
         obs = envs.observe()
         returns = np.array([s.progress.episode_return for s in self.active])  # each seed's episode return so far
         self.phase_start = time.perf_counter()
-        self.saved_at = time.perf_counter()
         if (t.checkpoint_every or t.checkpoint_every_s) and fresh:
             self.save()  # a run killed before its first checkpoint can then resume too
+        # The clock starts after that save, which no run is charged for: its first call in a process imports
+        # torch.optim (about a second), which the finished run's checkpoint would pay anyway.
+        self.phase_start = self.saved_at = time.perf_counter()
         while self.active:
             seeds = self.active
             cols = np.array([s.column for s in seeds])
