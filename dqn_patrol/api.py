@@ -8,6 +8,7 @@ with the CLI's one-line message.
 from __future__ import annotations
 
 import logging
+import sys
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -63,19 +64,34 @@ def start_line(cfg: Config, run_dir: Path) -> str:
     )
 
 
+def loiter_threshold(cfg: Config) -> tuple[float, float]:
+    """(mu above which loitering on safe cells beats the targets, k): (1 - gamma) gamma^(k-1), k the median steps
+    between targets (the route's cells touch the core and pay no bonus; docs/reproduction.md, the study)."""
+    import numpy as np
+
+    from dqn_patrol.run.loop import make_env
+
+    env = make_env(cfg)
+    k = float(np.median(np.diff([0, *env.route.targets])))
+    gamma = cfg.agent.gamma
+    return (1.0 - gamma) * gamma ** (k - 1.0), k
+
+
 def budget_note(cfg: Config) -> str | None:
     """A word before a run that is expected to use its whole budget: a bonus large enough to make loitering pay."""
-    a, t, v = cfg.agent, cfg.train, cfg.variant
-    # Staying on safe cells forever is worth mu / (1 - gamma), a target +1 (docs/reproduction.md); 1 - 0.9 is 0.0999...
-    threshold = round(1.0 - a.gamma, 12)
-    if v.mu_switch_step is not None or v.mu <= threshold or not t.stop_on_loop:
+    t, v = cfg.train, cfg.variant
+    if v.mu_switch_step is not None or cfg.reward.shaping != "none" or not t.stop_on_loop or v.mu <= 0:
+        return None
+    threshold, k = loiter_threshold(cfg)
+    if v.mu <= threshold:
         return None
     steps = t.max_episodes * cfg.env.max_episode_steps
     budget = f"train.max_env_steps={t.max_env_steps}" if t.max_env_steps else f"train.max_episodes={t.max_episodes}"
     cap = "" if t.max_env_steps else f" (up to {steps:,} env steps; train.max_env_steps=N caps it)"
     return (
-        f"note: mu = {v.mu:g} > 1 - agent.gamma = {threshold:g}: loitering on safe cells pays more than the targets, "
-        f"so the greedy patrol seldom completes the loop and this run will likely use its whole budget, {budget}{cap}"
+        f"note: mu = {v.mu:g} > (1 - gamma) gamma^(k-1) = {threshold:.3g} (k = {k:g} steps between targets): "
+        f"loitering on safe cells pays more than the targets, so the greedy patrol seldom completes the loop and "
+        f"this run will likely use its whole budget, {budget}{cap}"
     )
 
 
@@ -109,8 +125,15 @@ def train(overrides: Sequence[str] = (), run_dir: str | Path | None = None, prog
     path.mkdir(parents=True, exist_ok=True)
     handler = logging.FileHandler(path / "train.log")  # what the CLI's train.log holds, also from here
     handler.setFormatter(logging.Formatter("[%(asctime)s] %(message)s"))
+    handlers: list[logging.Handler] = [handler]
+    if not logging.getLogger().handlers:  # logging not configured: warnings on stderr too, as the CLI shows them
+        console = logging.StreamHandler(sys.stderr)
+        console.setLevel(logging.WARNING)
+        console.setFormatter(logging.Formatter("%(message)s"))
+        handlers.append(console)
     level = log.level
-    log.addHandler(handler)
+    for h in handlers:
+        log.addHandler(h)
     log.setLevel(logging.INFO)
     try:
         log.info(start_line(cfg, path))
@@ -121,9 +144,10 @@ def train(overrides: Sequence[str] = (), run_dir: str | Path | None = None, prog
         for metrics in runs:
             log.info(end_line(cfg, metrics))
     finally:
-        log.removeHandler(handler)
+        for h in handlers:
+            log.removeHandler(h)
+            h.close()
         log.setLevel(level)
-        handler.close()
     k = cfg.train.num_seeds
     dirs = [path] if k == 1 else [path / f"seed{cfg.seed + j}" for j in range(k)]
     return Result(path, [Run(d, m) for d, m in zip(dirs, runs, strict=True)])

@@ -181,8 +181,8 @@ CONSTANT_VARIANTS = {0.0: "dqn", 0.5: "mu05", 1e-6: "mu1e6"}
 
 
 def constant_variant(mu: float) -> VariantConfig:
-    """The variant of a constant ``mu=X``: Table 2's column of that value, else ``mu<X>``."""
-    return VariantConfig(name=CONSTANT_VARIANTS.get(mu, f"mu{mu:g}"), mu=mu, mu_switch_step=None)
+    """The variant of a constant ``mu=X``: Table 2's column of that value, else ``mu<X>`` (X exactly, as repr)."""
+    return VariantConfig(name=CONSTANT_VARIANTS.get(mu, f"mu{mu!r}"), mu=mu, mu_switch_step=None)
 
 
 def run_name(variant: str, mu: float | None) -> str:
@@ -191,11 +191,14 @@ def run_name(variant: str, mu: float | None) -> str:
 
 
 def settle(cfg: Config) -> Config:
-    """``cfg`` with a constant ``mu=X`` turned into its variant (``cfg.variant`` then says what mu does); idempotent."""
-    if cfg.mu is None or not _finite(cfg.mu):
-        return cfg  # the variant's mu and schedule; a mu that is not a number is named by validate
-    variant = constant_variant(float(cfg.mu))
-    return cfg if cfg.variant == variant else dataclasses.replace(cfg, variant=variant)
+    """``cfg`` with a constant ``mu=X`` folded into its variant (then ``cfg.mu`` is None); idempotent.
+
+    After it, ``cfg.variant`` alone says what mu does, so ``mu=0.5`` and ``variant=mu05`` are the same config (and
+    the same run dir, continued by either command).
+    """
+    if cfg.mu is None or not _finite(cfg.mu) or not 0.0 <= cfg.mu <= 1.0:
+        return cfg  # the variant's mu and schedule; a bad mu is named by validate
+    return dataclasses.replace(cfg, mu=None, variant=constant_variant(float(cfg.mu)))
 
 
 def describe_mu(cfg: Config) -> str:
@@ -206,9 +209,19 @@ def describe_mu(cfg: Config) -> str:
     return f"mu = {v.mu:g} until learning step {v.mu_switch_step}, then 0 (changeable mu)"
 
 
+SUBDIR_MAX = 100  # characters of the run dir's middle part; longer ones are cut and end in a hash of the whole
+
+
 def _subdir(override_dirname: str) -> str:
     """The run dir's middle part: the overrides other than variant, mu and seed ("" for none), one dir level."""
-    return f"{override_dirname.replace('/', '_')}/" if override_dirname else ""
+    if not override_dirname:
+        return ""
+    name = override_dirname.replace("/", "_")
+    if len(name) > SUBDIR_MAX:
+        import hashlib
+
+        name = f"{name[: SUBDIR_MAX - 13]}...{hashlib.sha256(override_dirname.encode()).hexdigest()[:10]}"
+    return f"{name}/"
 
 
 def register_configs() -> None:
@@ -231,8 +244,8 @@ def _finite(x: float) -> bool:
 
 def validate(cfg: Config) -> None:
     """Raise :class:`ConfigError` for the first value out of range."""
-    name, mu = cfg.variant.name, cfg.mu
-    constant = mu is not None and _finite(mu) and name == constant_variant(float(mu)).name
+    name, mu, v = cfg.variant.name, cfg.mu, cfg.variant
+    constant = v.mu_switch_step is None and _finite(v.mu) and name == constant_variant(float(v.mu)).name
     _check(name in VARIANTS or constant, "variant", name, f"allowed {', '.join(VARIANTS)}")
     _check(mu is None or (_finite(mu) and 0.0 <= mu <= 1.0), "mu", mu, "must be a number in [0, 1] (eq. (7))")
     vmu = cfg.variant.mu
@@ -311,11 +324,24 @@ def compose_config(overrides: list[str] | None = None) -> Config:
     from hydra import compose, initialize_config_dir
     from omegaconf import OmegaConf
 
+    overrides = list(overrides or [])
+    check_mu_overrides(overrides)
     register_configs()
     with initialize_config_dir(config_dir=str(CONF_DIR), version_base=None):
-        dcfg = compose("config", overrides=list(overrides or []))
+        dcfg = compose("config", overrides=overrides)
     cfg: Config = OmegaConf.to_object(dcfg)  # type: ignore[assignment]
     return settle(cfg)
+
+
+def check_mu_overrides(overrides: list[str]) -> None:
+    """A constant ``mu=X`` replaces the variant: setting one of the variant's keys beside it would be ignored."""
+    mu = next((o for o in overrides if o.startswith("mu=")), None)
+    tweak = next((o for o in overrides if o.startswith("variant.")), None)
+    if mu and tweak:
+        raise ConfigError(
+            f"{mu} with {tweak}: a number for mu is a constant mu, which replaces the variant and its schedule; "
+            "for a schedule set variant.mu=X (and variant.mu_switch_step=N) instead of mu"
+        )
 
 
 def default_run_dir(overrides: list[str] | None = None) -> Path:

@@ -66,10 +66,11 @@ def main(dcfg: DictConfig) -> None:
             log.warning(note)
         runs = train(cfg, run_dir)  # K = train.num_seeds > 1: one run dir per seed, run_dir/seed{s}
     except Interrupted as stop:
-        log.warning(str(stop))
+        sweep = f" (a sweep: with hydra.sweep.dir={HydraConfig.get().sweep.dir})" if multirun else ""
+        log.warning(f"{stop}{sweep}")
         sys.exit(128 + stop.signum)  # the shell's convention: 130 for SIGINT, 143 for SIGTERM
     except KeyboardInterrupt:
-        log.warning(f"interrupted again before the state was saved; what {run_dir} holds is the last checkpoint")
+        log.warning(f"interrupted before the state was saved; {run_dir} holds what its last checkpoint saved, if any")
         sys.exit(128 + signal.SIGINT)
     except (*USER_ERRORS, OSError) as err:
         # An OSError here is the machine's (a full disk, a read-only dir): name the file, keep what was written.

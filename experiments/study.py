@@ -185,9 +185,10 @@ def _pct(lo: float, hi: float) -> str:
 
 
 def _row(r: dict[str, Any]) -> str:
+    bound = " (lower bound)" if r["iqm_is_lower_bound"] else ""
     return (
         f"{r['completed']}/{r['n_seeds']} | {_pct(r['completion_low'], r['completion_high'])} | "
-        f"{r['iqm_steps_to_first_loop']:,.0f} [{r['iqm_low']:,.0f}, {r['iqm_high']:,.0f}]"
+        f"{r['iqm_steps_to_first_loop']:,.0f} [{r['iqm_low']:,.0f}, {r['iqm_high']:,.0f}]{bound}"
     )
 
 
@@ -384,6 +385,16 @@ def part_c(rows: list[dict[str, Any]], runs: dict[str, list[dict[str, Any]]], bu
             lines.append(f"| {mu:g} | shaping: {r['shaping']} | {_row(r)} |")
             if mu == 0.5:
                 curves.append((f"mu = 0.5, shaping: {r['shaping']}", *steps_to_loop(runs[r["cell"]], budget)))
+    shaped = {r["shaping"]: r for r in rows if r["part"] == "C" and r["mu"] == 0.5}
+    if shaped:
+        said = ", ".join(f"{k} {r['completed']}/{r['n_seeds']}" for k, r in shaped.items())
+        lines += [
+            "",
+            f"Measured at mu = 0.5: {said}, against {ref[0.0]['completed']}/{ref[0.0]['n_seeds']} for mu = 0. The "
+            "theorem is about the optimal policy, not about how soon DQN finds it: a shaping term that differs "
+            "from mu = 0's rewards by +-mu around every safe cell can still slow learning down, while one that "
+            "points towards the target speeds it up.",
+        ]
     lines.append("")
     base = steps_to_loop(runs[ref[0.0]["cell"]], budget)[0]
     for label, times, _ in curves[1:]:
@@ -470,7 +481,8 @@ def report(seeds: int, sweep: Path, out: Path, todo: list[Cell], env_steps: int)
         f"stated, {env_steps:,} env steps a run at most. Completed: the greedy patrol completed the loop before the "
         "budget (exact Clopper-Pearson 95% interval). Learning steps to the first greedy loop: a run that never "
         "completed one counts at the budget (censored), summarised by the interquartile mean with a 95% "
-        f"percentile-bootstrap interval (10,000 resamples).{small}",
+        'percentile-bootstrap interval (10,000 resamples); "lower bound" marks an IQM whose middle half holds a '
+        f"censored run.{small}",
         "",
     ]
     parts = {r["part"] for r in rows}

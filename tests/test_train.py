@@ -83,6 +83,11 @@ def test_variants_set_mu_and_the_switch():
             assert (v.name, v.mu, v.mu_switch_step) == (name, float(override[3:]), None), (override, variant)
     v = compose_config(["variant.mu=0.5"]).variant  # the changeable schedule from another start
     assert (v.name, v.mu, v.mu_switch_step) == ("changeable", 0.5, 500)
+    # a constant mu and its Table 2 column are one config, so either command continues the other's run
+    assert compose_config(["mu=0.5"]) == compose_config(["variant=mu05"])
+    assert compose_config(["mu=0.1234567"]).variant.name == "mu0.1234567"  # exact, not rounded
+    with pytest.raises(ConfigError, match=r"^mu=0\.5 with variant\.mu_switch_step=100: a number for mu"):
+        compose_config(["mu=0.5", "variant.mu_switch_step=100"])
     for mu in ("-3", "nan", "2"):
         with pytest.raises(ConfigError, match=r"^mu="):
             validate(compose_config([f"mu={mu}"]))
@@ -91,10 +96,18 @@ def test_variants_set_mu_and_the_switch():
 def test_a_run_likely_to_use_its_whole_budget_says_so():
     from dqn_patrol.train import budget_note
 
+    # ring30: targets 6 steps apart (median), so loitering pays above (1 - 0.9) 0.9^5 = 0.059 (the study's part A)
     note = budget_note(compose_config(["mu=0.5"]))
-    assert note and "mu = 0.5 > 1 - agent.gamma = 0.1" in note and "up to 2,000,000 env steps" in note
+    assert note and "mu = 0.5 > (1 - gamma) gamma^(k-1) = 0.059 (k = 6" in note and "up to 2,000,000" in note
+    assert budget_note(compose_config(["mu=0.08"]))  # 0/20 in the study
     assert "train.max_env_steps=5000" in (budget_note(compose_config(["mu=0.5", "train.max_env_steps=5000"])) or "")
-    for quiet in ([], ["mu=0"], ["mu=0.1"], ["mu=0.5", "train.stop_on_loop=false"], ["mu=0.5", "agent.gamma=0.2"]):
+    for quiet in (
+        [],  # changeable: a schedule
+        ["mu=0"],
+        ["mu=0.05"],  # below the threshold
+        ["mu=0.5", "train.stop_on_loop=false"],
+        ["mu=0.5", "reward.shaping=progress"],  # a potential, not a bonus: 20/20 in the study
+    ):
         assert budget_note(compose_config(quiet)) is None, quiet
 
 
@@ -105,6 +118,47 @@ def test_the_run_dir_is_named_by_the_command():
     # how a run is shown or saved does not move it: the same run continues
     assert default_run_dir(["train.progress=false", "train.checkpoint_every_s=5"]) == Path("outputs/changeable/seed0")
     assert default_run_dir(["env.map=maps/my map.txt"]) == Path("outputs/changeable/env.map=maps_my map.txt/seed0")
+
+
+def test_a_long_run_dir_name_is_cut_and_keeps_a_hash():
+    many = [f"agent.hidden=[{w},{w}]" for w in (100, 101)][:1] + [f"env.map_seed={i}" for i in (1,)]
+    many += ["agent.lr=0.00123456789", "agent.batch_size=17", "agent.memory_size=12345", "agent.gamma=0.912345"]
+    many += ["agent.replace_target_iter=123", "agent.learn_every=4", "agent.learn_start=321", "env.obstacles=11"]
+    a = default_run_dir(many)
+    b = default_run_dir([*many[:-1], "env.obstacles=13"])
+    assert a != b and len(a.parts[-2]) <= 100 and a.parts[-2].startswith("agent.")  # distinct, short, readable
+
+
+def test_a_timed_checkpoint_changes_nothing_and_an_interruption_pickles(tmp_path, monkeypatch):
+    import pickle
+    import time
+
+    import dqn_patrol.run.loop as loop
+    from dqn_patrol.run.loop import Interrupted, Training
+
+    monkeypatch.setattr(loop, "SAVE_COST_FACTOR", 0)  # saves as often as checkpoint_every_s asks
+
+    over = ["variant=dqn", *TINY]
+    (ref,) = train(compose_config([*over, "train.checkpoint_every_s=null"]), tmp_path / "ref")
+    run = Training(compose_config([*over, "train.checkpoint_every_s=1e-9"]), tmp_path / "timed")
+    saves = {"n": 0}
+    real = run.save
+
+    def counted() -> None:
+        saves["n"] += 1
+        real()
+
+    run.save = counted  # type: ignore[method-assign]
+    (timed,) = run.run()
+    assert saves["n"] >= 7  # checked every 100 env steps of 700: a timed save each time, then the fresh start
+    run.saved_at, run.save_s = time.perf_counter() - 10.0, 1.0
+    assert run._save_due()
+    monkeypatch.setattr(loop, "SAVE_COST_FACTOR", 50)  # a save of 1 s: the next one waits 50 s, not 1e-9 s
+    assert not run._save_due()
+    times = ("operation_time_s", "first_greedy_loop_time_s")
+    assert {k: v for k, v in timed.items() if k not in times} == {k: v for k, v in ref.items() if k not in times}
+    stop = pickle.loads(pickle.dumps(Interrupted(2, tmp_path, 100)))
+    assert (stop.signum, stop.run_dir, stop.env_steps) == (2, tmp_path, 100) and "SIGINT" in str(stop)
 
 
 def test_changeable_mu_switches_to_zero_in_the_env(tmp_path):

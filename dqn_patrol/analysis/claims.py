@@ -142,8 +142,10 @@ def claims(jobs: Sequence[Job], resamples: int, seed: int) -> list[Claim]:
         p = fisher_exact(k1, n1, k2, n2)
         (lo1, hi1), (lo2, hi2) = clopper_pearson(k1, n1), clopper_pearson(k2, n2)
         ratio = (k1 / n1) / (k2 / n2) if k2 else math.nan
-        # The verdict's interval: the ratio's exact bounds from the two exact intervals (conservative).
-        ci = (lo1 / hi2 if hi2 else math.nan, hi1 / lo2 if lo2 else math.inf)
+        # The verdict's interval: the ratio's bounds from two exact 97.5% intervals, at least 95% together
+        # (Bonferroni); the rates are shown with their own 95% intervals.
+        (b_lo1, b_hi1), (b_lo2, b_hi2) = clopper_pearson(k1, n1, 0.975), clopper_pearson(k2, n2, 0.975)
+        ci = (b_lo1 / b_hi2 if b_hi2 else math.nan, b_hi1 / b_lo2 if b_lo2 else math.inf)
         test = (
             f"completion {k1}/{n1} [{lo1:.0%}, {hi1:.0%}] against {k2}/{n2} [{lo2:.0%}, {hi2:.0%}] (exact); "
             f"Fisher's exact test p = {p:.2g}"

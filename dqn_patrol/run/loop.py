@@ -73,6 +73,9 @@ class Interrupted(Exception):
             "run the same command to continue"
         )
 
+    def __reduce__(self) -> tuple[Any, ...]:  # picklable: it crosses process pools (make study)
+        return (Interrupted, (self.signum, self.run_dir, self.env_steps))
+
 
 def make_env(cfg: Config) -> PatrolRingEnv:
     e = cfg.env

@@ -89,5 +89,8 @@ def batched_breakdown(budget: Budget, tmp: Path) -> dict[str, Any]:
     """:func:`loop_breakdown` of the batched run of section 3 (K = ``budget.batched_k``)."""
     from dqn_patrol.config import compose_config
 
-    cfg = compose_config(train_overrides(budget.batched_steps, f"train.num_seeds={budget.batched_k}"))
+    # No periodic checkpoint: its fresh-start save is outside the charged loop time, and section 8 times saving
+    cfg = compose_config(
+        train_overrides(budget.batched_steps, f"train.num_seeds={budget.batched_k}", "train.checkpoint_every_s=null")
+    )
     return loop_breakdown(cfg, Path(tempfile.mkdtemp(prefix="breakdown-", dir=tmp)))

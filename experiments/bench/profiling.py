@@ -135,7 +135,9 @@ def profile(budget: Budget, tmp: Path) -> dict[str, Any]:
     # measured run pays for imports.
     warm = compose_config(train_overrides(compose_config([]).agent.learn_start + 50))
     train(warm, Path(tempfile.mkdtemp(prefix="warmup-", dir=tmp)))
-    cfg = compose_config(train_overrides(budget.profile_steps))
+    cfg = compose_config(
+        train_overrides(budget.profile_steps, "train.checkpoint_every_s=null")
+    )  # section 8 times saves
     direct = loop_breakdown(cfg, Path(tempfile.mkdtemp(prefix="direct-", dir=tmp)))
 
     run_dir = Path(tempfile.mkdtemp(prefix="profile-", dir=tmp))
