@@ -128,6 +128,10 @@ class PatrolRingEnv(gym.Env[np.ndarray, np.int64]):
     - ``map_seed``: seed of corridor30's random obstacles, an integer >= 0; default 0.
     - ``obstacles``: how many random obstacles corridor30 places, an integer in 0..100; default 12.
     - ``render_mode``: ``None`` or ``"rgb_array"`` (:meth:`render`).
+    - ``shaping``: ``"none"`` (eq. (7), the default), ``"potential"`` or ``"progress"``: eq. (7) at mu = 0 plus
+      ``gamma Phi(s') - Phi(s)``, with ``Phi(s) = mu [s is a bonus cell]`` or ``mu gamma^d(s)`` (d the walking
+      distance to the target); ``Phi(s') = 0`` at a real terminal (Ng, Harada and Russell 1999).
+    - ``gamma``: the shaping term's discount, in [0, 1]; default 0.9 (training passes ``agent.gamma``).
 
     A bad value is refused at construction with a ValueError that names it as the training CLI's key does
     (``mu=-3: must be a number in [0, 1] (eq. (7))``, ``env.segments=0: must be an integer >= 1``).

@@ -35,7 +35,7 @@ class PatrolResult:
     blocked: list[Cell] = field(default_factory=list)
     reason: str = ""
     frames: list[PatrolFrame] = field(default_factory=list)  # with record=True: the start, then one per step
-    ret: float = 0.0  # the patrol's return: the sum of eq. (7)'s rewards over every step
+    ret: float = 0.0  # the patrol's return: the sum of the env's rewards (eq. (7), plus any shaping term)
 
 
 def greedy_patrol(

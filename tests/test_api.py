@@ -141,3 +141,11 @@ def test_python_api_in_a_fresh_interpreter(tmp_path):
     proc = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True)
     assert proc.returncode == 0, proc.stderr
     assert proc.stdout.split() == ["600", "True", "1"]
+
+
+def test_mu_0_5_and_variant_mu05_are_one_run(tmp_path):
+    """The constant mu = 0.5 and Table 2's mu05 column are one config: either command reports the other's run."""
+    over = ["train.max_env_steps=400", "train.stop_on_loop=false"]
+    first = dqn_patrol.train(["mu=0.5", *over], run_dir=tmp_path / "run")
+    again = dqn_patrol.train(["variant=mu05", *over], run_dir=tmp_path / "run")
+    assert again.metrics == first.metrics and first.metrics["variant"] == "mu05"

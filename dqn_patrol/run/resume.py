@@ -35,10 +35,14 @@ def _flat(d: dict[str, Any], prefix: str = "") -> dict[str, Any]:
     return out
 
 
+# A constant mu=X is folded into the variant (config.settle): the variant's keys decide, mu only repeats them.
+FOLDED_KEYS = ("mu",)
+
+
 def config_mismatch(saved: dict[str, Any], current: dict[str, Any]) -> str | None:
     a, b = _flat(saved), _flat(current)
     for key in sorted(set(a) | set(b)):
-        if key not in RESUME_FREE_KEYS and a.get(key) != b.get(key):
+        if key not in RESUME_FREE_KEYS + FOLDED_KEYS and a.get(key) != b.get(key):
             return f"{key}={b.get(key)} (the checkpoint has {a.get(key)})"
     return None
 
