@@ -192,7 +192,7 @@ def test_same_seed_same_run_different_seed_different_run(tmp_path):
 
 @pytest.mark.slow
 def test_learning_default_changeable_run_patrols_ring30(tmp_path):
-    """The issue's learning test: `python -m dqn_patrol.train` as it is, the greedy policy completes the loop."""
+    """The learning test: `python -m dqn_patrol.train` as it is, the greedy policy completes the loop."""
     (m,) = train(compose_config(["train.progress=false"]), tmp_path / "learn")
     assert m["greedy_loop_completed"], m
     assert m["greedy_collisions"] == 0 and m["greedy_segments_reached"] == 16
