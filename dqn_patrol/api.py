@@ -17,11 +17,9 @@ from typing import Any
 from dqn_patrol.config import (
     Config,
     ConfigError,
-    compose_config,
-    default_run_dir,
+    compose_run,
     describe_config_error,
     describe_mu,
-    settle,
     validate,
 )
 
@@ -115,8 +113,8 @@ def train(overrides: Sequence[str] = (), run_dir: str | Path | None = None, prog
 
     overrides = [*overrides, f"train.progress={str(progress).lower()}"]
     try:
-        cfg = settle(compose_config(overrides))
-        path = Path(run_dir) if run_dir is not None else default_run_dir(overrides)
+        cfg, default = compose_run(overrides)
+        path = Path(run_dir) if run_dir is not None else default
     except ConfigError:
         raise
     except Exception as err:  # Hydra and OmegaConf raise many types for a bad override

@@ -319,18 +319,27 @@ def validate(cfg: Config) -> None:
     _check(cs is None or (_finite(cs) and cs > 0), "train.checkpoint_every_s", cs, "must be > 0 or null")
 
 
-def compose_config(overrides: list[str] | None = None) -> Config:
-    """The config ``python -m dqn_patrol.train OVERRIDES`` would run, for notebooks and tests."""
+def compose_run(overrides: list[str] | None = None) -> tuple[Config, Path]:
+    """The config ``python -m dqn_patrol.train OVERRIDES`` would run and the run dir it would write (conf/config.yaml's
+    ``hydra.run.dir``), from one composition."""
     from hydra import compose, initialize_config_dir
-    from omegaconf import OmegaConf
+    from omegaconf import OmegaConf, open_dict
 
     overrides = list(overrides or [])
     check_mu_overrides(overrides)
     register_configs()
     with initialize_config_dir(config_dir=str(CONF_DIR), version_base=None):
-        dcfg = compose("config", overrides=overrides)
+        dcfg = compose("config", overrides=overrides, return_hydra_config=True)
+    run_dir = Path(str(dcfg.hydra.run.dir))
+    with open_dict(dcfg):
+        del dcfg["hydra"]
     cfg: Config = OmegaConf.to_object(dcfg)  # type: ignore[assignment]
-    return settle(cfg)
+    return settle(cfg), run_dir
+
+
+def compose_config(overrides: list[str] | None = None) -> Config:
+    """The config ``python -m dqn_patrol.train OVERRIDES`` would run, for notebooks and tests."""
+    return compose_run(overrides)[0]
 
 
 def check_mu_overrides(overrides: list[str]) -> None:
@@ -346,12 +355,7 @@ def check_mu_overrides(overrides: list[str]) -> None:
 
 def default_run_dir(overrides: list[str] | None = None) -> Path:
     """The run dir ``python -m dqn_patrol.train OVERRIDES`` writes (conf/config.yaml's ``hydra.run.dir``)."""
-    from hydra import compose, initialize_config_dir
-
-    register_configs()
-    with initialize_config_dir(config_dir=str(CONF_DIR), version_base=None):
-        dcfg = compose("config", overrides=list(overrides or []), return_hydra_config=True)
-    return Path(str(dcfg.hydra.run.dir))
+    return compose_run(overrides)[1]
 
 
 def describe_config_error(err: BaseException) -> str:

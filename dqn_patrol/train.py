@@ -23,8 +23,7 @@ from omegaconf import DictConfig, OmegaConf
 from dqn_patrol.api import budget_note, end_line, start_line
 from dqn_patrol.config import (
     ConfigError,
-    compose_config,
-    default_run_dir,
+    compose_run,
     describe_config_error,
     register_configs,
     settle,
@@ -131,12 +130,12 @@ def precheck(argv: list[str]) -> None:
     overrides = [arg for arg in argv if not arg.startswith(("-", "hydra.", "hydra/"))]
     try:
         for job in sweep_checks(overrides) if multirun else [overrides]:
+            cfg, run_dir = compose_run(job)
             if not multirun:
-                run_dir = next((Path(a.split("=", 1)[1]) for a in argv if a.startswith("hydra.run.dir=")), None)
-                run_dir = run_dir or default_run_dir(job)
+                given = next((Path(a.split("=", 1)[1]) for a in argv if a.startswith("hydra.run.dir=")), None)
+                run_dir = given or run_dir
                 if run_dir_busy(run_dir):  # Hydra writes .hydra/ into the run dir before the run starts
                     raise RunDirBusy(RunDirBusy.message(run_dir))
-            cfg = compose_config(job)
             validate(cfg)
             env = make_env(cfg)  # parses the map file and finds its loop
             check_memory(cfg, env.obs_dim, env.n_actions)
