@@ -63,16 +63,14 @@ def start_line(cfg: Config, run_dir: Path) -> str:
 
 
 def loiter_threshold(cfg: Config) -> tuple[float, float]:
-    """(mu above which loitering on safe cells beats the targets, k): (1 - gamma) gamma^(k-1), k the median steps
-    between targets (the route's cells touch the core and pay no bonus; docs/reproduction.md, the study)."""
+    """(:func:`dqn_patrol.reward.loiter_threshold` for the run's map, k): k the median steps between targets."""
     import numpy as np
 
+    from dqn_patrol.reward import loiter_threshold as threshold
     from dqn_patrol.run.loop import make_env
 
-    env = make_env(cfg)
-    k = float(np.median(np.diff([0, *env.route.targets])))
-    gamma = cfg.agent.gamma
-    return (1.0 - gamma) * gamma ** (k - 1.0), k
+    k = float(np.median(np.diff([0, *make_env(cfg).route.targets])))
+    return threshold(cfg.agent.gamma, k), k
 
 
 def budget_note(cfg: Config) -> str | None:

@@ -33,6 +33,8 @@ from typing import Any
 
 import numpy as np
 
+from dqn_patrol.reward import loiter_threshold
+
 ROOT = Path(__file__).resolve().parent.parent
 OUT = ROOT / "experiments" / "study"
 SWEEP = ROOT / "multirun" / "study"
@@ -200,15 +202,6 @@ def route_steps() -> list[int]:
     return np.diff([0, *env.route.targets]).tolist()
 
 
-def refined_threshold(gamma: float, k: float) -> float:
-    """mu above which loitering beats heading for a target k steps away when the cells before it pay no bonus.
-
-    ring30's route hugs the core, so its cells (and the targets) touch an obstacle and earn no mu: from a safe
-    cell, heading for the target is worth about gamma^(k-1) (the +1, discounted), loitering mu / (1 - gamma).
-    """
-    return (1 - gamma) * gamma ** (k - 1)
-
-
 def part_a(rows: list[dict[str, Any]], out: Path) -> list[str]:
     from dqn_patrol.analysis.stats import clopper_pearson, fisher_exact
 
@@ -223,8 +216,8 @@ def part_a(rows: list[dict[str, Any]], out: Path) -> list[str]:
         "before a target pay no bonus; from a safe cell, heading for a target k steps away is then worth about "
         f"gamma^(k-1) against mu / (1 - gamma) for loitering, and loitering wins when mu > (1 - gamma) "
         f"gamma^(k-1). On ring30 the targets are {min(steps)}-{max(steps)} steps apart (median {k:g}), which puts "
-        f"the threshold at mu = {refined_threshold(0.9, k):.3f} for gamma = 0.9 and "
-        f"{refined_threshold(0.95, k):.3f} for gamma = 0.95.",
+        f"the threshold at mu = {loiter_threshold(0.9, k):.3f} for gamma = 0.9 and "
+        f"{loiter_threshold(0.95, k):.3f} for gamma = 0.95.",
         "",
         "| gamma | mu | mu / (1 - gamma) | loitering predicted (1 / 2) | completed | 95% CI | "
         "IQM learning steps to first loop [95% CI] |",
@@ -233,7 +226,7 @@ def part_a(rows: list[dict[str, Any]], out: Path) -> list[str]:
     for r in a:
         ratio = r["mu"] / (1 - r["gamma"])
         one = "yes" if ratio > 1 + 1e-9 else "no"
-        two = "yes" if r["mu"] > refined_threshold(r["gamma"], k) else "no"
+        two = "yes" if r["mu"] > loiter_threshold(r["gamma"], k) else "no"
         lines.append(f"| {r['gamma']:g} | {r['mu']:g} | {ratio:.2f} | {one} / {two} | {_row(r)} |")
 
     def done(rs: list[dict[str, Any]]) -> int:
@@ -245,7 +238,7 @@ def part_a(rows: list[dict[str, Any]], out: Path) -> list[str]:
     lines.append("")
     for label, loiters in (
         ("prediction 1", lambda r: r["mu"] / (1 - r["gamma"]) > 1 + 1e-9),
-        ("prediction 2", lambda r: r["mu"] > refined_threshold(r["gamma"], k)),
+        ("prediction 2", lambda r: r["mu"] > loiter_threshold(r["gamma"], k)),
     ):
         below = [r for r in a if not loiters(r) and r["mu"] > 0]  # mu = 0 has no bonus to loiter for
         above = [r for r in a if loiters(r)]
@@ -292,7 +285,7 @@ def plot_boundary(rows: list[dict[str, Any]], path: Path, k: float) -> None:
         ax.errorbar(x, y, yerr=err, marker=marker, capsize=3, label=f"gamma = {gamma:g}")
     ax.axvline(1.0, color="tab:red", ls="--", label="prediction 1: mu = 1 - gamma")
     for gamma, style in ((0.9, ":"), (0.95, "-.")):
-        mu_star = refined_threshold(gamma, k)
+        mu_star = loiter_threshold(gamma, k)
         ax.axvline(
             mu_star / (1 - gamma),
             color="tab:purple",
