@@ -7,7 +7,7 @@ SEEDS    ?= 10
 LAUNCHER ?= joblib
 BATCHED  ?= 1
 
-.PHONY: install train test test-all lint tensorboard table2 extensions study faults bench clean
+.PHONY: install train test test-all test-tune lint tensorboard table2 extensions study tune faults bench clean
 
 install: $(STAMP)
 
@@ -24,11 +24,17 @@ train: install
 	$(PY) -m dqn_patrol.train $(ARGS)
 
 # make test: every test but the long end-to-end ones (marked slow); make test-all: all of them (CI runs both).
+# Tests of an optional engine (markers tune, slurm, ray) run under their own targets, which install it.
+ENGINES := not tune and not slurm and not ray
 test: install
-	$(PY) -m pytest -m "not slow"
+	$(PY) -m pytest -m "not slow and $(ENGINES)"
 
 test-all: install
-	$(PY) -m pytest
+	$(PY) -m pytest -m "$(ENGINES)"
+
+test-tune: install
+	$(PY) -m pip install -q -e '.[dev,tune]'
+	$(PY) -m pytest -m tune
 
 lint: install
 	$(PY) -m ruff check dqn_patrol tests experiments
@@ -59,6 +65,18 @@ extensions: install
 STUDY_ARGS ?=
 study: install
 	$(PY) -m experiments.study $(STUDY_ARGS)
+
+# Hyperparameter tuning with Optuna (the `tune` extra, installed here): TPE over conf/hydra/sweeper/tune.yaml's
+# search space, TUNE_TRIALS trials of TUNE_SEEDS batched seeds, then the best and the defaults on held-out seeds
+# (experiments/tune.sh). Report: experiments/tune/ (tune.md, trials.csv, objective.png) for the committed
+# settings, else the sweep's report/. Rerunning reports finished trials instead of retraining them.
+TUNE_TRIALS ?= 30
+TUNE_SEEDS ?= 8
+TUNE_SWEEP ?= multirun/tune/trials$(TUNE_TRIALS)_seeds$(TUNE_SEEDS)
+TUNE_OUT ?= $(if $(and $(filter 30,$(TUNE_TRIALS)),$(filter 8,$(TUNE_SEEDS))),experiments/tune,$(TUNE_SWEEP)/report)
+tune: install
+	$(PY) -m pip install -q -e '.[dev,tune]'
+	TRIALS=$(TUNE_TRIALS) SEEDS=$(TUNE_SEEDS) SWEEP=$(TUNE_SWEEP) OUT=$(TUNE_OUT) PYTHON=$(PY) bash experiments/tune.sh
 
 # 200 runs with faults injected (SIGKILL, a corrupted checkpoint, a full disk), rerun until complete:
 # experiments/faults.txt. The full-disk fault needs root (a tmpfs mount); without it those jobs are killed instead.

@@ -20,6 +20,8 @@ from typing import Any
 import hydra
 from omegaconf import DictConfig, OmegaConf
 
+from dqn_patrol.analysis.objective import NAME as OBJECTIVE
+from dqn_patrol.analysis.objective import objective
 from dqn_patrol.api import budget_note, end_line, start_line
 from dqn_patrol.config import (
     ConfigError,
@@ -50,7 +52,8 @@ def say(line: str) -> None:
 
 
 @hydra.main(version_base=None, config_path="../conf", config_name="config")
-def main(dcfg: DictConfig) -> None:
+def main(dcfg: DictConfig) -> float:
+    """Train the run; return its :func:`~dqn_patrol.analysis.objective.objective`, the number a sweeper minimises."""
     from hydra.core.hydra_config import HydraConfig
     from hydra.types import RunMode
 
@@ -83,6 +86,9 @@ def main(dcfg: DictConfig) -> None:
     k = cfg.train.num_seeds
     where = run_dir if k == 1 else run_dir / f"seed{{{cfg.seed}..{cfg.seed + k - 1}}}"
     say(f"results in {where}: metrics.json, losses.npy, tb/ (make tensorboard LOGDIR={run_dir})")
+    value = objective(runs)
+    log.info(f"objective {value:g}: {OBJECTIVE} over {k} seed{'s' if k > 1 else ''}")
+    return value  # what hydra/sweeper=optuna minimises (Hydra's single-run mode ignores it)
 
 
 def sweep_checks(overrides: list[str]) -> list[list[str]]:
