@@ -3,7 +3,7 @@ PY      := .venv/bin/python
 STAMP   := .venv/.installed
 ARGS    ?=
 
-SEEDS    ?= 10
+SEEDS    ?= 20
 LAUNCHER ?= joblib
 BATCHED  ?= 1
 

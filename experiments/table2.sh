@@ -2,16 +2,17 @@
 # Table 2 of Zheng et al. (2022), section 4.3: train every variant over SEEDS seeds, plus the plain-DQN ablation
 # (env.segments=1), then aggregate into experiments/table2/ (table2.md, runs.csv, figures).
 #
-#   SEEDS=10 LAUNCHER=joblib SWEEP=multirun/table2 bash experiments/table2.sh
+#   SEEDS=20 LAUNCHER=joblib SWEEP=multirun/table2 bash experiments/table2.sh
 #
 # Environment (defaults in brackets):
-#   SEEDS [10]                     seeds 0..SEEDS-1 of each variant
+#   SEEDS [20]                     seeds 0..SEEDS-1 of each variant: more than each claim's verdict needs for
+#                                  80% power at its measured effect (the report's "Seeds"; docs/table2.md)
 #   LAUNCHER [joblib]              a hydra/launcher: joblib (every core), submitit_local (every job at once:
 #                                  small sweeps only), slurm_example (edit conf/hydra/launcher/slurm_example.yaml)
 #   SWEEP [multirun/table2/seeds$SEEDS]  sweep dir; finished runs found there again are reported, not
 #                                  retrained (delete it to train from scratch)
 #   OUT                            aggregation output dir: experiments/table2 (the committed report) only for
-#                                  the committed seed count (SEEDS=10), else $SWEEP/report, so that a quick run
+#                                  the committed seed count (SEEDS=20), else $SWEEP/report, so that a quick run
 #                                  never replaces the committed results
 #   MAX_ENV_STEPS [60000]          env-step budget of a Table 2 run (mu = 0.5 rarely stops on its own)
 #   ABLATION_MAX_ENV_STEPS [30000] env-step budget of an env.segments=1 run
@@ -27,9 +28,9 @@
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
 
-SEEDS="${SEEDS:-10}"
+SEEDS="${SEEDS:-20}"
 LAUNCHER="${LAUNCHER:-joblib}"
-COMMITTED_SEEDS=10  # the seed count of the committed report in experiments/table2
+COMMITTED_SEEDS=20  # the seed count of the committed report in experiments/table2
 SWEEP="${SWEEP:-multirun/table2/seeds$SEEDS}"
 if [[ "$SEEDS" == "$COMMITTED_SEEDS" ]]; then OUT="${OUT:-experiments/table2}"; else OUT="${OUT:-$SWEEP/report}"; fi
 MAX_ENV_STEPS="${MAX_ENV_STEPS:-60000}"

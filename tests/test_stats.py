@@ -282,3 +282,22 @@ def test_loss_auc():
     h = 1000  # sum_{t=1}^{H} exp(-t/TAU) as a geometric series
     geometric = math.exp(-1 / TAU) * (1 - math.exp(-h / TAU)) / (1 - math.exp(-1 / TAU))
     assert loss_auc(DECAY, h) == pytest.approx(1 + 9 * geometric / h)
+
+
+def test_seeds_for_power_from_the_measured_spread_by_hand():
+    from dqn_patrol.analysis.stats import seeds_for_power, seeds_for_power_proportions
+
+    z = 1.959964 + 0.841621  # two-sided 95% and 80% power
+    # paired: log ratios 0.5, 0.5, 1.5, 1.5: mean 1, sd sqrt(1/3); n = z^2 / 3 = 2.62 -> 3 pairs
+    x, y = np.ones(4), np.exp([0.5, 0.5, 1.5, 1.5])
+    assert z**2 / 3 == pytest.approx(2.616, abs=1e-3)
+    assert seeds_for_power(x, y, paired=True) == 3
+    # unpaired: logs 0, 0, 1, 1 against 1, 1, 2, 2: pooled sd sqrt(1/3), effect 1; n = 2 z^2 / 3 = 5.23 -> 6
+    assert seeds_for_power(np.exp([0, 0, 1, 1]), np.exp([1, 1, 2, 2]), paired=False) == 6
+    # a quarter of the effect with the same spread (log ratios -0.25, -0.25, 0.75, 0.75) needs 16x the seeds
+    assert seeds_for_power(x, np.exp([-0.25, -0.25, 0.75, 0.75]), paired=True) == math.ceil(16 * z**2 / 3) == 42
+    assert seeds_for_power(x, x, paired=True) is None  # no effect
+    assert seeds_for_power([1.0], [2.0], paired=False) is None
+    # rates 0.5 and 0.9: z^2 (0.25 + 0.09) / 0.16 = 16.7 -> 17 per arm
+    assert seeds_for_power_proportions(5, 10, 9, 10) == 17
+    assert seeds_for_power_proportions(3, 10, 3, 10) is None

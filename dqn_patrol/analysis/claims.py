@@ -21,6 +21,8 @@ from dqn_patrol.analysis.stats import (
     clopper_pearson,
     fisher_exact,
     paired_median_ratio,
+    seeds_for_power,
+    seeds_for_power_proportions,
     sign_test,
     small_sample_warning,
     stratified_bootstrap_ci,
@@ -54,6 +56,7 @@ class Claim:
     direction: str
     test: str = "ratio of means, unpaired percentile bootstrap"
     warning: str | None = None
+    needed: int | None = None  # seeds per arm (pairs) to find the measured effect, 80% power (stats.seeds_for_power)
 
     @property
     def verdict(self) -> str:
@@ -101,6 +104,7 @@ def claims(jobs: Sequence[Job], resamples: int, seed: int) -> list[Claim]:
             claimed,
             direction,
             warning=few(num, den),
+            needed=seeds_for_power(den, num, paired=False),
         )
 
     def few(*arms: ArrayLike) -> str | None:
@@ -124,7 +128,19 @@ def claims(jobs: Sequence[Job], resamples: int, seed: int) -> list[Claim]:
             ratio, ci = paired_median_ratio(x, y, resamples=resamples, seed=seed)
             below, above, p = sign_test(x, y)
             test = f"paired by seed: bootstrap of pairs; sign test {above} faster / {below} slower, p = {p:.2g}{note}"
-            return Claim(label, paper, op, ratio, ci, f"{len(seeds)} pairs", claimed, "<", test, few(x, y))
+            return Claim(
+                label,
+                paper,
+                op,
+                ratio,
+                ci,
+                f"{len(seeds)} pairs",
+                claimed,
+                "<",
+                test,
+                few(x, y),
+                seeds_for_power(x, y, paired=True),
+            )
         x, y = np.array(list(a.values())), np.array(list(b.values()))
         if len(x) == 0 or len(y) == 0:
             return Claim(label, paper, op, math.nan, None, f"{len(y)} / {len(x)}", claimed, "<", "unpaired", "no runs")
@@ -132,7 +148,10 @@ def claims(jobs: Sequence[Job], resamples: int, seed: int) -> list[Claim]:
             [y, x], lambda q, r: float(np.median(q) / np.median(r)), resamples=resamples, seed=seed
         )
         test = f"unpaired: stratified bootstrap of each group's runs{note}"
-        return Claim(label, paper, op, ratio, ci, f"{len(y)} / {len(x)}", claimed, "<", test, few(x, y))
+        return Claim(
+            label, paper, op, ratio, ci, f"{len(y)} / {len(x)}", claimed, "<", test, few(x, y),
+            seeds_for_power(x, y, paired=False),
+        )  # fmt: skip
 
     def completion_claim() -> Claim:
         num, den = v("mu05", "greedy_loop_completed"), v("dqn", "greedy_loop_completed")
@@ -161,6 +180,7 @@ def claims(jobs: Sequence[Job], resamples: int, seed: int) -> list[Claim]:
             "<",
             test,
             few(num, den),
+            seeds_for_power_proportions(k2, n2, k1, n1),
         )
 
     common, horizon = mean_loss_common_horizon(jobs, ["mu05", "dqn"])

@@ -103,6 +103,9 @@ def _fmt_ci(ci: tuple[float, float] | None) -> str:
     return f"[{ci[0]:.3g}, {ci[1]:.3g}]" if ci else "n/a"
 
 
+PRACTICAL_SEEDS = 1000  # past this many seeds a group, the report calls an effect too small to decide
+
+
 def _claims_section(jobs: Sequence[Job], resamples: int, seed: int) -> list[str]:
     lines = [
         "## Claims of section 4.3",
@@ -112,23 +115,49 @@ def _claims_section(jobs: Sequence[Job], resamples: int, seed: int) -> list[str]
         " greedy loop, the task's own measure, with runs that never completed one censored at their end. The"
         " test column says how each interval was made (changeable μ and μ = 1e-6 share each seed's run up to the"
         " switch: pairs). Verdict: supported when the interval excludes 1 on the claimed side; not supported when"
-        " it lies on the other side, or holds 1 but excludes the claimed value; inconclusive otherwise.",
+        " it lies on the other side, or holds 1 but excludes the claimed value; inconclusive otherwise. Seeds for"
+        " 80% power: how many seeds per arm (pairs, for a paired claim) a test of the mean log ratio (of the rates,"
+        " for completion) needs to find the measured effect 4 times in 5 at the 5% level, from the measured spread"
+        " (a power analysis; the effect is itself an estimate, so a planning figure).",
         "",
-        "| Claim | Paper | Ours: measured as | Ratio | 95% CI | n | Claimed value in CI | Test | Verdict |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "| Claim | Paper | Ours: measured as | Ratio | 95% CI | n | Claimed value in CI | Test | Verdict | Seeds for"
+        " 80% power |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     warnings = []
-    for c in claims(jobs, resamples, seed):
+    found = claims(jobs, resamples, seed)
+    for c in found:
         inside = "" if c.claimed is None or c.ci is None else ("yes" if c.ci[0] <= c.claimed <= c.ci[1] else "no")
         ratio = f"{c.ratio:.3g}" if math.isfinite(c.ratio) else "n/a"
         lines.append(
             f"| {c.label} | {c.paper} | {c.operationalisation} | {ratio} | {_fmt_ci(c.ci)} | {c.n} | {inside} | "
-            f"{c.test} | {c.verdict} |"
+            f"{c.test} | {c.verdict} | {c.needed or 'n/a'} |"
         )
         if c.warning:
             warnings.append(f"- {c.label.split(' ', 1)[0]}: {c.warning}.")
     if warnings:
         lines += ["", "**Too few runs for some intervals:**", "", *warnings]
+    n = max((int(c.n.split()[0]) for c in found if c.n.split()[0].isdigit()), default=0)
+    short = [c for c in found if c.needed and c.needed > n]
+    if not short:
+        lines += ["", f"**Seeds:** {n} a group, at least what each claim needs for 80% power at its measured effect."]
+    for c in short:
+        tag, ci = c.label.split(" ", 1)[0], _fmt_ci(c.ci)
+        if (c.needed or 0) > PRACTICAL_SEEDS and c.ci is not None:  # the effect is too small to chase
+            bound = max(c.ci[1] - 1, 1 - c.ci[0])
+            lines += [
+                "",
+                f"**Seeds:** {tag}'s measured effect is too small for any practical seed count to decide its "
+                f"direction (about {c.needed} for 80% power, with {n} here). Its interval {ci} is the answer: the "
+                f"two arms differ by at most {bound:.0%} either way.",
+            ]
+        else:
+            lines += [
+                "",
+                f"**Seeds:** {tag} needs about {c.needed} seeds for 80% power at its measured effect and spread, "
+                f"with {n} here: `make table2 SEEDS={c.needed}` would decide "
+                + ("its direction." if c.ci is not None and c.ci[0] <= 1 <= c.ci[1] else "it."),
+            ]
     return lines
 
 

@@ -240,3 +240,48 @@ def small_sample_warning(*arms: ArrayLike, min_n: int = 5) -> str | None:
         elif np.all(x == x[0]):
             problems.append(f"arm {i} is constant ({x[0]:g} x {x.size})")
     return "; ".join(problems) + ": the interval means little" if problems else None
+
+
+POWER = 0.8
+
+
+def _z_sum(level: float, power: float) -> float:
+    return NormalDist().inv_cdf(1 - (1 - level) / 2) + NormalDist().inv_cdf(power)
+
+
+def seeds_for_power(
+    a: ArrayLike, b: ArrayLike, *, paired: bool, level: float = CI_LEVEL, power: float = POWER
+) -> int | None:
+    """Seeds per arm (pairs, when ``paired``) that a test of the mean log ratio b / a needs to find the measured
+    effect with probability ``power`` at ``level``, from the measured spread (the normal approximation of a power
+    analysis, Cohen 1988): paired, n = ((z_a + z_b) s_d / |mean d|)^2 with d_i = log(b_i / a_i); unpaired,
+    n = 2 ((z_a + z_b) s / |mean log b - mean log a|)^2 with s the pooled standard deviation of the logs. A planning
+    figure: the effect and spread are themselves estimates. ``None`` when an arm has fewer than 2 values or a value
+    <= 0, or when there is no effect to find."""
+    x, y = np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64)
+    if min(x.size, y.size) < 2 or np.any(x <= 0) or np.any(y <= 0) or (paired and x.shape != y.shape):
+        return None
+    if paired:
+        d = np.log(y) - np.log(x)
+        effect, spread, arms = float(d.mean()), float(d.std(ddof=1)), 1
+    else:
+        lx, ly = np.log(x), np.log(y)
+        effect = float(ly.mean() - lx.mean())
+        spread = math.sqrt(((lx.size - 1) * lx.var(ddof=1) + (ly.size - 1) * ly.var(ddof=1)) / (lx.size + ly.size - 2))
+        arms = 2
+    if effect == 0:
+        return None
+    return max(2, math.ceil(arms * (_z_sum(level, power) * spread / abs(effect)) ** 2))
+
+
+def seeds_for_power_proportions(
+    k1: int, n1: int, k2: int, n2: int, *, level: float = CI_LEVEL, power: float = POWER
+) -> int | None:
+    """Seeds per arm to find the measured difference of two rates with ``power`` at ``level`` (the normal
+    approximation: n = (z_a + z_b)^2 (p1 q1 + p2 q2) / (p1 - p2)^2); ``None`` when the rates are equal."""
+    if not n1 or not n2:
+        return None
+    p1, p2 = k1 / n1, k2 / n2
+    if p1 == p2:
+        return None
+    return max(2, math.ceil(_z_sum(level, power) ** 2 * (p1 * (1 - p1) + p2 * (1 - p2)) / (p1 - p2) ** 2))
