@@ -72,12 +72,12 @@ def cells(budget: int = BUDGET) -> list[Cell]:
             out.append(_cell("A", {"mu": mu, "gamma": gamma}, [*base, f"mu={mu}", f"agent.gamma={gamma}"]))
     for mask in (True, False):  # B: to a fixed horizon
         for mu in (0.0, 0.5):
-            for net in ("64-64", "tutorial"):
+            for hidden, init in (([64, 64], "torch"), ([10], "tutorial")):  # ours; the tutorial's network
                 for v0 in (0.0, 1.0):
-                    arch = ["agent.hidden=[10]", "agent.init=tutorial"] if net == "tutorial" else []
                     over = [*base, "train.stop_on_loop=false", f"mu={mu}", f"agent.mask_terminal={str(mask).lower()}"]
-                    over += [*arch, f"agent.rmsprop_init={v0}"]
-                    factors = {"mask_terminal": mask, "mu": mu, "network": net, "rmsprop_init": v0}
+                    over += [f"agent.hidden=[{','.join(map(str, hidden))}]", f"agent.init={init}"]
+                    over += [f"agent.rmsprop_init={v0}"]
+                    factors = {"mask_terminal": mask, "mu": mu, "hidden": hidden, "init": init, "rmsprop_init": v0}
                     out.append(_cell("B", factors, over))
     for mu in (0.05, 0.5):  # C
         for shaping in ("potential", "progress"):
@@ -313,19 +313,24 @@ def part_b(rows: list[dict[str, Any]], runs: dict[str, list[dict[str, Any]]], ho
         "over mu = 0, seed s against seed s (paired bootstrap, 95%). The paper's Table 2 gives "
         f"{PAPER_LOSS_RATIO:.2f} (0.040 / 0.030); its text says about 0.75.",
         "",
-        "| mask_terminal | network | rmsprop_init | loss AUC, mu = 0 | loss AUC, mu = 0.5 | ratio [95% CI] | "
+        "| mask_terminal | hidden | init | rmsprop_init | loss AUC, mu = 0 | loss AUC, mu = 0.5 | ratio [95% CI] | "
         "completed, mu = 0 / 0.5 |",
-        "|---|---|---|---|---|---|---|",
+        "|---|---|---|---|---|---|---|---|",
     ]
     for r0 in (r for r in b if r["mu"] == 0.0):
-        key = (r0["mask_terminal"], r0["network"], r0["rmsprop_init"])
-        r5 = next(r for r in b if r["mu"] == 0.5 and (r["mask_terminal"], r["network"], r["rmsprop_init"]) == key)
+        key = tuple(_short(r0[k]) for k in ("mask_terminal", "hidden", "init", "rmsprop_init"))
+        r5 = next(
+            r
+            for r in b
+            if r["mu"] == 0.5
+            and tuple(_short(r[k]) for k in ("mask_terminal", "hidden", "init", "rmsprop_init")) == key
+        )
         x = np.array([m["loss_auc"] for m in runs[r0["cell"]]], dtype=float)
         y = np.array([m["loss_auc"] for m in runs[r5["cell"]]], dtype=float)
         ratio = float(y.mean() / x.mean())
         lo, hi = interval([np.stack([x, y], axis=1)], lambda xy: float(xy[:, 1].mean() / xy[:, 0].mean()))  # paired
         lines.append(
-            f"| {key[0]} | {key[1]} | {key[2]:g} | {x.mean():.4f} | {y.mean():.4f} | "
+            f"| {key[0]} | {key[1]} | {key[2]} | {key[3]} | {x.mean():.4f} | {y.mean():.4f} | "
             f"{ratio:.2f} [{lo:.2f}, {hi:.2f}] | "
             f"{r0['completed']}/{r0['n_seeds']} / {r5['completed']}/{r5['n_seeds']} |"
         )
