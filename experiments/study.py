@@ -1,6 +1,6 @@
 """``python -m experiments.study`` (``make study``): why a large mu fails, and what the paper's Table 2 measured.
 
-Five parts, each a grid of cells; every cell trains ``--seeds`` seeds (0..S-1 in every cell: common seeds) in one
+Six parts, each a grid of cells; every cell trains ``--seeds`` seeds (0..S-1 in every cell: common seeds) in one
 batched job, so seed s of two cells differs only by the factors that differ:
 
 - A, the loitering boundary. From a safe cell, staying on safe cells forever is worth mu / (1 - gamma) under
@@ -12,6 +12,8 @@ batched job, so seed s of two cells differs only by the factors that differ:
 - D, changeable mu: mu = 0.05 switched to 0 at several learning steps, and the A/A control (mu1e6 against
   changeable, identical up to the switch).
 - E, generality: ring30 and corridor30 (3 map seeds) x segments x mu.
+- F, the refined threshold mu = (1 - gamma) gamma^(k-1) of part A, tested on mu values it was not derived from,
+  on both sides of it at each gamma; the prediction was committed before these cells ran.
 
 Cells run two at a time (one per core) into ``multirun/study/seeds<S>/<cell>``; a finished cell is reported, not
 trained again, so an interrupted study continues where it stopped. The report (``study.md``, ``cells.csv``,
@@ -42,6 +44,10 @@ SEEDS = 20  # per cell, in the full study
 BUDGET = 30000  # env steps per run (5,960 learning steps)
 HORIZON = 5000  # learning steps of part B's loss AUC (every run of part B reaches it: stop_on_loop=false)
 PAPER_LOSS_RATIO = 0.040 / 0.030  # Table 2: loss at convergence, mu = 0.5 over mu = 0
+# Part F's grid, on both sides of the refined thresholds 0.059 (gamma = 0.9) and 0.039 (gamma = 0.95), none of
+# them a value of part A's grid, chosen and committed (with the prediction) before any of them ran.
+F_GRID = ((0.9, (0.055, 0.065, 0.07)), (0.95, (0.03, 0.035, 0.045)))
+PARTS = "ABCDEF"
 
 
 @dataclass(frozen=True)
@@ -70,6 +76,9 @@ def cells(budget: int = BUDGET) -> list[Cell]:
     for gamma in (0.9, 0.95):  # A
         for mu in (0.0, 0.02, 0.05, 0.08, 0.1, 0.12, 0.2, 0.5):
             out.append(_cell("A", {"mu": mu, "gamma": gamma}, [*base, f"mu={mu}", f"agent.gamma={gamma}"]))
+    for gamma, mus in F_GRID:  # F: after A, on fresh values
+        for mu in mus:
+            out.append(_cell("F", {"mu": mu, "gamma": gamma}, [*base, f"mu={mu}", f"agent.gamma={gamma}"]))
     for mask in (True, False):  # B: to a fixed horizon
         for mu in (0.0, 0.5):
             for hidden, init in (([64, 64], "torch"), ([10], "tutorial")):  # ours; the tutorial's network
@@ -254,6 +263,40 @@ def part_a(rows: list[dict[str, Any]], out: Path) -> list[str]:
             )
     plot_boundary(a, out / "boundary.png", k)
     return [*lines, "", "![completion against mu / (1 - gamma)](boundary.png)", ""]
+
+
+def part_f(rows: list[dict[str, Any]]) -> list[str]:
+    from dqn_patrol.analysis.stats import clopper_pearson, fisher_exact
+
+    f = [r for r in rows if r["part"] == "F"]
+    k = float(np.median(route_steps()))
+    lines = [
+        "## F. The refined threshold on fresh values",
+        "",
+        "Part A's second threshold was derived after its first cells had come in. These mu values are not on "
+        "part A's grid; the prediction was committed before any of them ran: a cell below the threshold completes "
+        "the loop in some of its runs, and a cell above it in none.",
+        "",
+        "| gamma | mu | threshold | predicted | completed | 95% CI | IQM learning steps to first loop [95% CI] |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for r in f:
+        mu_star = loiter_threshold(r["gamma"], k)
+        side = "loiters: 0 runs" if r["mu"] > mu_star else "completes: > 0 runs"
+        lines.append(f"| {r['gamma']:g} | {r['mu']:g} | {mu_star:.3f} | {side} | {_row(r)} |")
+    below = [r for r in f if r["mu"] <= loiter_threshold(r["gamma"], k)]
+    above = [r for r in f if r["mu"] > loiter_threshold(r["gamma"], k)]
+    if below and above:
+        kb, nb = sum(r["completed"] for r in below), sum(r["n_seeds"] for r in below)
+        ka, na = sum(r["completed"] for r in above), sum(r["n_seeds"] for r in above)
+        held = all(r["completed"] == 0 for r in above) and all(r["completed"] > 0 for r in below)
+        lines += [
+            "",
+            f"- Below: {kb}/{nb} runs completed {_pct(*clopper_pearson(kb, nb))}; above: {ka}/{na} "
+            f"{_pct(*clopper_pearson(ka, na))} (Fisher's exact test p = {fisher_exact(kb, nb, ka, na):.2g}). "
+            + ("Every cell went as predicted." if held else "Not every cell went as predicted: see the table."),
+        ]
+    return [*lines, ""]
 
 
 def part_a_survival(
@@ -487,6 +530,8 @@ def report(seeds: int, sweep: Path, out: Path, todo: list[Cell], env_steps: int)
     if "A" in parts:
         lines += part_a(rows, out)
         lines += part_a_survival(rows, runs, budget, out)
+    if "F" in parts:
+        lines += part_f(rows)
     if "B" in parts:
         lines += part_b(rows, runs, horizon)
     if "C" in parts and "A" in parts:
@@ -503,17 +548,17 @@ def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(prog="python -m experiments.study", description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, default=SEEDS)
     parser.add_argument("--jobs", type=int, default=2, help="cells trained at once (one per core)")
-    parser.add_argument("--parts", default="ABCDE", help="which parts to run, e.g. A or AC")
+    parser.add_argument("--parts", default=PARTS, help="which parts to run, e.g. A or AC")
     parser.add_argument("--budget", type=int, default=BUDGET, help="env steps a run (smaller: a smoke run)")
     parser.add_argument("--sweep", type=Path, default=None, help="default multirun/study/seeds<S>")
     parser.add_argument("--out", type=Path, default=None, help="default experiments/study for the full study")
     args = parser.parse_args(argv)
-    if args.seeds < 1 or args.jobs < 1 or args.budget < 1 or not set(args.parts) <= set("ABCDE"):
-        print("error: --seeds, --jobs and --budget must be >= 1, --parts letters of ABCDE", file=sys.stderr)
+    if args.seeds < 1 or args.jobs < 1 or args.budget < 1 or not set(args.parts) <= set(PARTS):
+        print(f"error: --seeds, --jobs and --budget must be >= 1, --parts letters of {PARTS}", file=sys.stderr)
         sys.exit(2)
     todo = [c for c in cells(args.budget) if c.part in args.parts]
     sweep = args.sweep or SWEEP / f"seeds{args.seeds}" / f"budget{args.budget}"
-    full = args.seeds == SEEDS and set(args.parts) == set("ABCDE") and args.budget == BUDGET
+    full = args.seeds == SEEDS and set(args.parts) == set(PARTS) and args.budget == BUDGET
     out = args.out or (OUT if full else sweep / "report")
     run(todo, args.seeds, sweep, args.jobs)
     report(args.seeds, sweep, out, todo, args.budget)

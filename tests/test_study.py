@@ -14,8 +14,9 @@ from tests.conftest import PYTHON, ROOT
 
 def test_every_cell_is_named_by_its_factors_and_the_parts_are_the_study_s():
     grid = cells()
-    assert len({c.name for c in grid}) == len(grid) == 66
-    assert {p: sum(c.part == p for c in grid) for p in "ABCDE"} == {"A": 16, "B": 16, "C": 4, "D": 6, "E": 24}
+    assert len({c.name for c in grid}) == len(grid) == 72
+    counts = {p: sum(c.part == p for c in grid) for p in "ABCDEF"}
+    assert counts == {"A": 16, "B": 16, "C": 4, "D": 6, "E": 24, "F": 6}
     a = [c for c in grid if c.part == "A"]
     assert {(c.factors["mu"], c.factors["gamma"]) for c in a} == {
         (mu, g) for mu in (0.0, 0.02, 0.05, 0.08, 0.1, 0.12, 0.2, 0.5) for g in (0.9, 0.95)
