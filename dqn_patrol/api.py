@@ -86,8 +86,9 @@ def budget_note(cfg: Config) -> str | None:
     cap = "" if t.max_env_steps else f" (up to {steps:,} env steps; train.max_env_steps=N caps it)"
     return (
         f"note: mu = {v.mu:g} > (1 - gamma) gamma^(k-1) = {threshold:.3g} (k = {k:g} steps between targets): "
-        f"loitering on safe cells pays more than the targets, so the greedy patrol seldom completes the loop and "
-        f"this run will likely use its whole budget, {budget}{cap}"
+        f"loitering on safe cells pays more than the targets, so fewer greedy patrols complete the loop (none in "
+        f"the study at mu >= 1 - gamma = {1 - cfg.agent.gamma:.3g}) and this run may use its whole budget, "
+        f"{budget}{cap}"
     )
 
 

@@ -296,6 +296,25 @@ def part_f(rows: list[dict[str, Any]]) -> list[str]:
             f"{_pct(*clopper_pearson(ka, na))} (Fisher's exact test p = {fisher_exact(kb, nb, ka, na):.2g}). "
             + ("Every cell went as predicted." if held else "Not every cell went as predicted: see the table."),
         ]
+    bands: dict[str, list[int]] = {}
+    for r in (r for r in rows if r["part"] in "AF" and r["mu"] > 0):
+        if r["mu"] <= loiter_threshold(r["gamma"], k):
+            band = "at or below (1 - gamma) gamma^(k-1)"
+        elif r["mu"] < 1 - r["gamma"] - 1e-12:
+            band = "between (1 - gamma) gamma^(k-1) and 1 - gamma"
+        else:
+            band = "at or above 1 - gamma"
+        got = bands.setdefault(band, [0, 0, 0])
+        got[0], got[1], got[2] = got[0] + r["completed"], got[1] + r["n_seeds"], got[2] + 1
+    if bands:
+        lines += [
+            "- Parts A and F together (mu > 0), by where mu lies: "
+            + "; ".join(
+                f"{band}: {kc}/{nc} runs completed {_pct(*clopper_pearson(kc, nc))} ({cells} cells)"
+                for band, (kc, nc, cells) in bands.items()
+            )
+            + ".",
+        ]
     return [*lines, ""]
 
 

@@ -99,6 +99,7 @@ def test_a_run_likely_to_use_its_whole_budget_says_so():
     # ring30: targets 6 steps apart (median), so loitering pays above (1 - 0.9) 0.9^5 = 0.059 (the study's part A)
     note = budget_note(compose_config(["mu=0.5"]))
     assert note and "mu = 0.5 > (1 - gamma) gamma^(k-1) = 0.059 (k = 6" in note and "up to 2,000,000" in note
+    assert "none in the study at mu >= 1 - gamma = 0.1)" in note
     assert budget_note(compose_config(["mu=0.08"]))  # 0/20 in the study
     assert "train.max_env_steps=5000" in (budget_note(compose_config(["mu=0.5", "train.max_env_steps=5000"])) or "")
     for quiet in (
