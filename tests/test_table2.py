@@ -172,6 +172,11 @@ def test_aggregation_of_a_fake_sweep(fake_sweep: Path, tmp_path: Path):
     assert cells["Convergence steps, ours"][2].startswith("— (0/1)")  # the too-short changeable curve
     assert cells["Greedy loop-completion rate, ours"][0].startswith("67% [")
     assert cells["Env-step budget"][0] == "5000" and cells["Env-step budget"][3] == "300"
+    # the task's measures: completion with its exact interval (0/2: upper bound 1 - 0.025^(1/2) = 84%)
+    completed = next(line for line in md.splitlines() if line.startswith("| Greedy loop completed"))
+    assert "| 2/3 [" in completed and "| 0/2 [0%, 84%] |" in completed
+    km = next(line for line in md.splitlines() if line.startswith("| Steps to first greedy loop: Kaplan-Meier"))
+    assert "not reached" in km  # mu05: no run completed a loop, so no median
     # claim (b), on the task's measure: median learning steps to the first greedy loop, mu05 (both censored at
     # their end, 1200) over dqn (1200, 1200, and one censored at 1200) = 1; n = 2 / 3, unpaired; too few runs.
     claim_b = next(line for line in md.splitlines() if line.startswith("| (b) "))

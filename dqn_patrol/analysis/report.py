@@ -1,5 +1,5 @@
-"""The text outputs: ``runs.csv`` (one row per job) and ``table2.md`` (Table 2 beside the paper's, the claims of
-section 4.3 with their verdicts, the failed jobs, the figures)."""
+"""The text outputs: ``runs.csv`` (one row per job) and ``table2.md`` (Table 2 beside the paper's, each group on
+the task's measures, the claims of section 4.3 with their verdicts, the failed jobs, the figures)."""
 
 from __future__ import annotations
 
@@ -10,9 +10,12 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from dqn_patrol.analysis.claims import claims
+import numpy as np
+
+from dqn_patrol.analysis.claims import TO_LOOP, claims, mean_loss_common_horizon
 from dqn_patrol.analysis.jobs import Job
 from dqn_patrol.analysis.paper import PAPER_HEADER, paper_cell
+from dqn_patrol.analysis.stats import bootstrap_mean, clopper_pearson, stratified_bootstrap_ci
 from dqn_patrol.analysis.sweep import relative
 from dqn_patrol.analysis.table import TABLE_METRICS, format_cell, summarise
 from dqn_patrol.convergence import DROP_FRAC, RTOL, TAIL_FRAC, WINDOW
@@ -161,6 +164,61 @@ def _claims_section(jobs: Sequence[Job], resamples: int, seed: int) -> list[str]
     return lines
 
 
+def _measures_section(jobs: Sequence[Job], groups: Sequence[str], resamples: int, seed: int) -> list[str]:
+    """Each group on the measures the claims are tested on: completion with its exact interval, learning steps
+    to the first greedy loop (Kaplan-Meier median, censored IQM) and the loss to a common horizon (AUC, t90)."""
+    from dqn_patrol.analysis.censored import censored_iqm, km_median
+    from dqn_patrol.analysis.losscurve import t90
+    from dqn_patrol.analysis.stats import iqm
+
+    common, horizon = mean_loss_common_horizon(jobs, list(groups))
+    rows: dict[str, list[str]] = {
+        "Greedy loop completed [exact 95% CI]": [],
+        "Steps to first greedy loop: Kaplan-Meier median": [],
+        "Steps to first greedy loop: IQM, censored at the end [95% CI]": [],
+        f"Loss AUC, learning steps 1..{horizon} [95% CI]": [],
+        "Loss t90: median (runs where defined)": [],
+    }
+    keys = list(rows)
+    for g in groups:
+        runs = [j for j in jobs if j.finished and j.group == g]
+        done = [j.value("first_greedy_loop_learn_step") is not None for j in runs]
+        times = np.array([float(j.value(TO_LOOP)) for j in runs if j.value(TO_LOOP) is not None])
+        observed = np.array([d for j, d in zip(runs, done, strict=True) if j.value(TO_LOOP) is not None])
+        lo, hi = clopper_pearson(sum(done), len(runs)) if runs else (math.nan, math.nan)
+        rows[keys[0]].append(f"{sum(done)}/{len(runs)} [{lo:.0%}, {hi:.0%}]" if runs else "—")
+        median = km_median(times, observed) if times.size else None
+        rows[keys[1]].append(f"{median:.0f}" if median is not None else "not reached")
+        if times.size:
+            value, ci = stratified_bootstrap_ci([times], iqm, resamples=resamples, seed=seed)
+            bound = " (lower bound)" if censored_iqm(times, observed).lower_bound else ""
+            where = f" [{ci[0]:.0f}, {ci[1]:.0f}]" if ci else ""
+            rows[keys[2]].append(f"{value:.0f}{where}{bound}")
+        else:
+            rows[keys[2]].append("—")
+        aucs = common.get(g, [])
+        mean, ci = bootstrap_mean(aucs, resamples=resamples, seed=seed)
+        rows[keys[3]].append(f"{mean:.3g} {_fmt_ci(ci)}" if aucs else "—")
+        t = [t90(j.losses, horizon=horizon) for j in runs if j.losses is not None]
+        defined = [v for v in t if v is not None]
+        rows[keys[4]].append(f"{np.median(defined):.0f} ({len(defined)}/{len(t)})" if defined else f"— (0/{len(t)})")
+    return [
+        "## On the task's measures",
+        "",
+        "The measures the claims are tested on, per group. Completion: the greedy patrol at the end of training, "
+        "exact (Clopper-Pearson) interval. Learning steps to the first greedy loop: a run that never completed one "
+        "is right-censored at its end; the Kaplan-Meier median is the first step by which half the runs have "
+        "completed one, and the IQM (Agarwal et al. 2021) counts censored runs at their end, a lower bound when "
+        "some fall inside its middle half (stratified-bootstrap interval). Loss: every run's curve cut to the "
+        "shortest one of all groups; AUC is its mean loss, t90 the step by which the smoothed loss has made 90% "
+        "of its drop and stays there (`dqn_patrol/analysis/losscurve.py`; undefined for a curve with no drop).",
+        "",
+        "| | " + " | ".join(groups) + " |",
+        "|---|" + "---|" * len(groups),
+        *(_md_row(label, cells) for label, cells in rows.items()),
+    ]
+
+
 def _failed_section(jobs: Sequence[Job], sweep: Path) -> list[str]:
     """The failed jobs, then the finished runs that carry a note (e.g. no readable loss curve)."""
     failed = [j for j in jobs if not j.finished]
@@ -196,6 +254,7 @@ def table2_markdown(
     sections = [
         _intro(jobs, sweep, resamples, seed),
         _table_section(jobs, groups, resamples, seed),
+        _measures_section(jobs, groups, resamples, seed),
         _claims_section(jobs, resamples, seed),
         _failed_section(jobs, sweep),
         _figures_section(route),
