@@ -7,7 +7,7 @@ SEEDS    ?= 20
 LAUNCHER ?= joblib
 BATCHED  ?= 1
 
-.PHONY: install train test test-all test-tune lint tensorboard table2 extensions study tune faults bench clean
+.PHONY: install train test test-all test-tune test-slurm test-ray slurm-up slurm-down ray-up ray-down lint tensorboard table2 extensions study tune faults bench clean
 
 install: $(STAMP)
 
@@ -37,8 +37,8 @@ test-tune: install
 	$(PY) -m pytest -m tune
 
 lint: install
-	$(PY) -m ruff check dqn_patrol tests experiments
-	$(PY) -m ruff format --check dqn_patrol tests experiments
+	$(PY) -m ruff check dqn_patrol tests experiments cluster
+	$(PY) -m ruff format --check dqn_patrol tests experiments cluster
 	$(PY) -m mypy
 
 # Table 2 of the paper: 4 variants x SEEDS seeds + the env.segments=1 ablation, aggregated into experiments/table2/.
@@ -77,6 +77,35 @@ TUNE_OUT ?= $(if $(and $(filter 30,$(TUNE_TRIALS)),$(filter 8,$(TUNE_SEEDS))),ex
 tune: install
 	$(PY) -m pip install -q -e '.[dev,tune]'
 	TRIALS=$(TUNE_TRIALS) SEEDS=$(TUNE_SEEDS) SWEEP=$(TUNE_SWEEP) OUT=$(TUNE_OUT) PYTHON=$(PY) bash experiments/tune.sh
+
+# A real single-node Slurm cluster on this machine (root and apt: cluster/slurm/up.sh installs slurm-wlm, munge,
+# slurmdbd and MariaDB where missing; state in /tmp/dqn_patrol_slurm). Then: make table2 LAUNCHER=slurm SEEDS=2.
+# make slurm-down stops exactly what it started.
+slurm-up:
+	bash cluster/slurm/up.sh
+
+slurm-down:
+	bash cluster/slurm/down.sh
+
+# tests/test_slurm.py (marker slurm, about 3.5 min). Brings the cluster up first (root needed) and leaves it up.
+test-slurm: install
+	$(PY) -m pip install -q -e '.[dev,slurm]'
+	bash cluster/slurm/up.sh
+	$(PY) -m pytest -m slurm
+
+# A single-node Ray cluster on 127.0.0.1 (cluster/ray/up.sh, state in /tmp/dqn_patrol_ray) for
+# hydra/launcher=ray_cluster, the `ray` extra installed first; a shell that sweeps on it by hand needs
+# `source cluster/ray/env.sh` (make table2 LAUNCHER=ray_cluster does it). make ray-down stops it, and no other Ray.
+ray-up: install
+	$(PY) -m pip install -q -e '.[dev,ray]'
+	PYTHON=$(PY) bash cluster/ray/up.sh
+
+ray-down:
+	PYTHON=$(PY) bash cluster/ray/down.sh
+
+test-ray: install
+	$(PY) -m pip install -q -e '.[dev,ray]'
+	$(PY) -m pytest -m ray
 
 # 200 runs with faults injected (SIGKILL, a corrupted checkpoint, a full disk), rerun until complete:
 # experiments/faults.txt. The full-disk fault needs root (a tmpfs mount); without it those jobs are killed instead.

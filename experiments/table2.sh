@@ -8,7 +8,11 @@
 #   SEEDS [20]                     seeds 0..SEEDS-1 of each variant: more than each claim's verdict needs for
 #                                  80% power at its measured effect (the report's "Seeds"; docs/table2.md)
 #   LAUNCHER [joblib]              a hydra/launcher: joblib (every core), submitit_local (every job at once:
-#                                  small sweeps only), slurm_example (edit conf/hydra/launcher/slurm_example.yaml)
+#                                  small sweeps only), slurm (conf/hydra/launcher/slurm.yaml: one Slurm job per
+#                                  Hydra job; as it is, on the local cluster of cluster/slurm/up.sh, whose
+#                                  slurm.conf is exported as SLURM_CONF when SLURM_CONF is unset and it is up),
+#                                  ray_cluster (conf/hydra/launcher/ray_cluster.yaml: one Ray task per Hydra job
+#                                  on the cluster of make ray-up; cluster/ray/env.sh is sourced here)
 #   SWEEP [multirun/table2/seeds$SEEDS]  sweep dir; finished runs found there again are reported, not
 #                                  retrained (delete it to train from scratch)
 #   OUT                            aggregation output dir: experiments/table2 (the committed report) only for
@@ -42,6 +46,28 @@ if ! [[ "$SEEDS" =~ ^[1-9][0-9]*$ ]]; then
     echo "error: SEEDS=$SEEDS: must be a positive integer" >&2
     exit 2
 fi
+if [[ "$LAUNCHER" == slurm ]]; then
+    # The cluster of cluster/slurm/up.sh when it is up and no other is named; else Slurm's own default
+    # (/etc/slurm/slurm.conf, a site cluster).
+    local_conf="${SLURM_DIR:-/tmp/dqn_patrol_slurm}/etc/slurm.conf"
+    if [[ -z "${SLURM_CONF:-}" && -f "$local_conf" && -s "$(dirname "$local_conf")/../run/slurmctld.pid" ]]; then
+        export SLURM_CONF="$local_conf"
+    fi
+    if ! sinfo -h -o %P >/dev/null 2>&1; then
+        echo "error: LAUNCHER=slurm: no Slurm cluster answers (sinfo, SLURM_CONF=${SLURM_CONF:-unset});" \
+            "start the local one with: sudo bash cluster/slurm/up.sh" >&2
+        exit 2
+    fi
+    echo "== Slurm: SLURM_CONF=${SLURM_CONF:-/etc/slurm/slurm.conf (the default)}" >&2
+fi
+if [[ "$LAUNCHER" == ray_cluster ]]; then
+    # shellcheck source=cluster/ray/env.sh
+    source cluster/ray/env.sh  # the address, the token, the loopback switch
+    if ! timeout 2 bash -c ": </dev/tcp/127.0.0.1/$DQN_PATROL_RAY_PORT" 2>/dev/null; then
+        echo "error: LAUNCHER=ray_cluster: no Ray cluster at $DQN_PATROL_RAY_ADDRESS; start it with: make ray-up" >&2
+        exit 2
+    fi
+fi
 if [[ "$BATCHED" == 1 ]]; then  # job dirs named by what is swept: variants/mu05/seed3/ holds seed 3 of mu05
     common=(seed=0 "train.num_seeds=$SEEDS" "hydra/launcher=$LAUNCHER" train.progress=false)
     subdir='${variant.name}'
@@ -67,9 +93,9 @@ ablation() {
 start=$SECONDS
 echo "== Table 2 sweep: 4 variants x $SEEDS seeds, budget $MAX_ENV_STEPS env steps, launcher $LAUNCHER" >&2
 echo "== ablation: plain DQN (env.segments=1) x $SEEDS seeds, budget $ABLATION_MAX_ENV_STEPS env steps" >&2
-if [[ "$BATCHED" == 1 && "$LAUNCHER" == joblib ]]; then
+if [[ "$BATCHED" == 1 && ("$LAUNCHER" == joblib || "$LAUNCHER" == slurm) ]]; then
     # Five batched jobs (one per group) on a few cores: run the ablation beside the variants, or it would run
-    # alone on one core after them.
+    # alone on one core after them (on Slurm: its job is queued with theirs).
     ablation_rc=0
     ablation &
     ablation_pid=$!
@@ -79,6 +105,11 @@ if [[ "$BATCHED" == 1 && "$LAUNCHER" == joblib ]]; then
 else
     keep_going variants
     keep_going ablation
+fi
+if [[ "$LAUNCHER" == slurm ]]; then
+    # Hydra stops waiting at the first Slurm job that failed; wait for the others, then list every job's state
+    # (CANCELLED, TIMEOUT, ...) before aggregating.
+    "$PYTHON" cluster/slurm/sweep_jobs.py "$SWEEP" --wait >&2 || true
 fi
 echo "== training took $((SECONDS - start)) s (sweep status $status); aggregating into $OUT" >&2
 if [[ "$OUT" != experiments/table2 ]]; then

@@ -210,6 +210,26 @@ def test_ctrl_c_or_sigterm_saves_says_how_to_continue_and_the_same_command_conti
     assert tb_steps(run) == tb_steps(ref)
 
 
+@pytest.mark.slow
+def test_the_same_signal_twice_at_once_is_one_request_and_the_run_saves(tmp_path):
+    # At a job's time limit Slurm sends SIGTERM to the job step and to the job, a few ms apart.
+    run = tmp_path / "run"
+    args = [PYTHON, "-m", "dqn_patrol.train", "train.max_env_steps=20000", "train.stop_on_loop=false",
+            "train.progress=false", f"hydra.run.dir={run}"]  # fmt: skip
+    proc = subprocess.Popen(args, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 120
+    while time.time() < deadline and not (run / "tb").exists():
+        time.sleep(0.01)
+    time.sleep(0.3)
+    proc.send_signal(signal.SIGTERM)
+    time.sleep(0.005)
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 128 + signal.SIGTERM, (proc.returncode, err)
+    assert err.strip().startswith("interrupted (SIGTERM) at env step") and "saved in" in err, err
+    assert (run / "checkpoint.pt").exists() and not (run / "metrics.json").exists()
+
+
 def test_finished_run_is_not_retrained(tmp_path):
     run = tmp_path / "run"
     args = ["train.max_env_steps=500", "train.stop_on_loop=false", "train.progress=false", f"hydra.run.dir={run}"]

@@ -293,3 +293,14 @@ def test_every_seed_of_a_batched_job_is_a_run_or_a_listed_failure(tmp_path: Path
     assert [(v, s) for v, s, _ in failed] == [("dqn", 2), ("mu05", 0), ("mu05", 1), ("mu05", 2), ("mu05", 3)]
     assert failed[0][2] == "diverged: loss became nan at 7"
     assert all("of a batch of 4 (diverged or killed)" in why for _, _, why in failed[1:])
+
+
+def test_a_failed_job_of_a_slurm_sweep_is_listed_with_its_slurm_state(fake_sweep: Path, tmp_path: Path):
+    # cluster/slurm/sweep_jobs.py leaves each job dir's last Slurm job and its state in the sweep dir.
+    (fake_sweep / "slurm_jobs.tsv").write_text(
+        "job_dir\tslurm_job\tstate\nvariants/mu1e6/seed0/6\t65_1\tCANCELLED\nvariants/dqn/seed0/0\t65_0\tCOMPLETED\n"
+    )
+    out = tmp_path / "out"
+    aggregate(fake_sweep, out, resamples=200)
+    row = next(line for line in (out / "table2.md").read_text().splitlines() if "variants/mu1e6/seed0/6" in line)
+    assert row.endswith("; Slurm: CANCELLED (job 65_1) |"), row

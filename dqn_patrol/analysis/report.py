@@ -219,15 +219,31 @@ def _measures_section(jobs: Sequence[Job], groups: Sequence[str], resamples: int
     ]
 
 
+def slurm_states(sweep: Path) -> dict[Path, str]:
+    """Job dir -> "STATE (job ID)" from ``slurm_jobs.tsv`` (cluster/slurm/sweep_jobs.py), where a sweep ran on
+    Slurm; empty otherwise. Plain text: nothing read from a sweep dir can run code."""
+    table = sweep / "slurm_jobs.tsv"
+    if not table.is_file():
+        return {}
+    states = {}
+    for line in table.read_text().splitlines()[1:]:
+        parts = line.split("\t")
+        if len(parts) == 3:
+            states[sweep / parts[0]] = f"{parts[2]} (job {parts[1]})"
+    return states
+
+
 def _failed_section(jobs: Sequence[Job], sweep: Path) -> list[str]:
     """The failed jobs, then the finished runs that carry a note (e.g. no readable loss curve)."""
     failed = [j for j in jobs if not j.finished]
     lines = ["## Failed jobs", ""]
+    slurm = slurm_states(sweep)
     if failed:
         lines += ["| Job | Group | Overrides | Why |", "|---|---|---|---|"]
-        lines += [
-            f"| `{relative(j.path, sweep)}` | {j.group} | `{' '.join(j.overrides)}` | {j.reason} |" for j in failed
-        ]
+        for j in failed:
+            state = next((s for d, s in slurm.items() if j.path == d or d in j.path.parents), None)
+            why = f"{j.reason}; Slurm: {state}" if state else j.reason
+            lines.append(f"| `{relative(j.path, sweep)}` | {j.group} | `{' '.join(j.overrides)}` | {why} |")
     else:
         lines.append("None.")
     notes = [j for j in jobs if j.finished and j.reason]

@@ -62,6 +62,9 @@ class TrainingError(RuntimeError):
     """A fault during training (a loss that is no longer finite)."""
 
 
+SAME_REQUEST_S = 1.0  # a repeat of the signal within this many seconds is the same request (Slurm sends two)
+
+
 class Interrupted(Exception):
     """SIGINT or SIGTERM stopped the run after its state was saved: the same command continues it exactly."""
 
@@ -424,14 +427,20 @@ class Training:
         return time.perf_counter() - self.saved_at >= max(every, SAVE_COST_FACTOR * self.save_s)
 
     def _catch_signals(self) -> dict[int, Any]:
-        """SIGINT and SIGTERM ask the loop to save at the next env step and stop; a second one stops at once."""
+        """SIGINT and SIGTERM ask the loop to save at the next env step and stop; a second one stops at once.
+
+        The same signal again within ``SAME_REQUEST_S`` is the same request: at a job's time limit Slurm sends
+        SIGTERM to the job step and to the job, a few ms apart, and the run should still save."""
         if threading.current_thread() is not threading.main_thread():
             return {}  # signals reach the main thread only
+        first = [0.0]
 
         def ask(signum: int, frame: Any) -> None:
             if self.interrupted is not None:
+                if signum == self.interrupted and time.monotonic() - first[0] < SAME_REQUEST_S:
+                    return
                 raise KeyboardInterrupt  # asked twice: stop without saving
-            self.interrupted = signum
+            self.interrupted, first[0] = signum, time.monotonic()
 
         return {signum: signal.signal(signum, ask) for signum in (signal.SIGINT, signal.SIGTERM)}
 
