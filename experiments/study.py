@@ -365,7 +365,7 @@ def plot_boundary(rows: list[dict[str, Any]], path: Path, k: float) -> None:
     plt.close(fig)
 
 
-def part_b(rows: list[dict[str, Any]], runs: dict[str, list[dict[str, Any]]], horizon: int) -> list[str]:
+def part_b(rows: list[dict[str, Any]], runs: dict[str, list[dict[str, Any]]], horizon: int, out: Path) -> list[str]:
     b = [r for r in rows if r["part"] == "B"]
     lines = [
         "## B. Tutorial fidelity: which choice gives the paper's loss ratio",
@@ -379,6 +379,7 @@ def part_b(rows: list[dict[str, Any]], runs: dict[str, list[dict[str, Any]]], ho
         "completed, mu = 0 / 0.5 |",
         "|---|---|---|---|---|---|---|---|",
     ]
+    bars: list[tuple[str, float, float, float]] = []
     for r0 in (r for r in b if r["mu"] == 0.0):
         key = tuple(_short(r0[k]) for k in ("mask_terminal", "hidden", "init", "rmsprop_init"))
         r5 = next(
@@ -396,7 +397,32 @@ def part_b(rows: list[dict[str, Any]], runs: dict[str, list[dict[str, Any]]], ho
             f"{ratio:.2f} [{lo:.2f}, {hi:.2f}] | "
             f"{r0['completed']}/{r0['n_seeds']} / {r5['completed']}/{r5['n_seeds']} |"
         )
-    return [*lines, ""]
+        bars.append((f"mask={key[0]}, {key[1]} ({key[2]}), v0={key[3]}", ratio, lo, hi))
+    plot_ratios(bars, out / "fidelity.png")
+    return [*lines, "", "![loss ratio of each tutorial-fidelity setting](fidelity.png)", ""]
+
+
+def plot_ratios(bars: list[tuple[str, float, float, float]], path: Path) -> None:
+    """Part B: each setting's loss AUC ratio, mu = 0.5 over mu = 0, with its interval, beside the paper's."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7, 4.2))
+    y = np.arange(len(bars))
+    ratio = np.array([b[1] for b in bars])
+    err = np.array([[b[1] - b[2] for b in bars], [b[3] - b[1] for b in bars]])
+    ax.errorbar(ratio, y, xerr=err, fmt="o", capsize=3)
+    ax.axvline(PAPER_LOSS_RATIO, color="tab:red", ls="--", label=f"paper's Table 2: {PAPER_LOSS_RATIO:.2f}")
+    ax.set_yticks(y, [b[0] for b in bars], fontsize=7)
+    ax.set_xlabel("loss AUC ratio, mu = 0.5 over mu = 0 (95% paired interval)")
+    ax.set_title("Tutorial fidelity: which setting gives the paper's loss ratio")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
 
 
 def plot_survival(curves: list[tuple[str, np.ndarray, np.ndarray]], path: Path, budget: int, title: str) -> None:
@@ -506,7 +532,7 @@ def part_d(rows: list[dict[str, Any]], runs: dict[str, list[dict[str, Any]]], bu
     return [*lines, ""]
 
 
-def part_e(rows: list[dict[str, Any]]) -> list[str]:
+def part_e(rows: list[dict[str, Any]], out: Path) -> list[str]:
     lines = [
         "## E. Generality: maps, segments, mu",
         "",
@@ -515,7 +541,34 @@ def part_e(rows: list[dict[str, Any]]) -> list[str]:
     ]
     for r in (r for r in rows if r["part"] == "E"):
         lines.append(f"| {r['map']} | {r['map_seed']} | {r['segments']} | {r['mu']:g} | {_row(r)} |")
-    return [*lines, ""]
+    plot_generality([r for r in rows if r["part"] == "E"], out / "generality.png")
+    return [*lines, "", "![completion against segments, per map and mu](generality.png)", ""]
+
+
+def plot_generality(rows: list[dict[str, Any]], path: Path) -> None:
+    """Part E: completion rate against the number of segments, one line per map (and map seed) and mu."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7, 4.2))
+    for key in dict.fromkeys((r["map"], r["map_seed"], r["mu"]) for r in rows):
+        pts = sorted((r for r in rows if (r["map"], r["map_seed"], r["mu"]) == key), key=lambda r: r["segments"])
+        x = [r["segments"] for r in pts]
+        ax.plot(x, [r["completion_rate"] for r in pts], marker="o", ls="-" if key[2] == 0 else "--",
+                label=f"{key[0]} (map seed {key[1]}), mu = {key[2]:g}")  # fmt: skip
+    ax.set_xscale("log", base=2)
+    ax.set_xticks(sorted({r["segments"] for r in rows}), [str(s) for s in sorted({r["segments"] for r in rows})])
+    ax.set_xlabel("segments (env.segments)")
+    ax.set_ylabel("completion rate")
+    ax.set_ylim(-0.02, 1.02)
+    ax.set_title("Generality: completion against segments")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
 
 
 def report(seeds: int, sweep: Path, out: Path, todo: list[Cell], env_steps: int) -> None:
@@ -552,13 +605,13 @@ def report(seeds: int, sweep: Path, out: Path, todo: list[Cell], env_steps: int)
     if "F" in parts:
         lines += part_f(rows)
     if "B" in parts:
-        lines += part_b(rows, runs, horizon)
+        lines += part_b(rows, runs, horizon, out)
     if "C" in parts and "A" in parts:
         lines += part_c(rows, runs, budget, out)
     if "D" in parts and "A" in parts:
         lines += part_d(rows, runs, budget)
     if "E" in parts:
-        lines += part_e(rows)
+        lines += part_e(rows, out)
     (out / "study.md").write_text("\n".join(lines))
     print("\n".join(lines))
 
