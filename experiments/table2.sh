@@ -60,6 +60,9 @@ if [[ "$LAUNCHER" == slurm ]]; then
     fi
     echo "== Slurm: SLURM_CONF=${SLURM_CONF:-/etc/slurm/slurm.conf (the default)}" >&2
 fi
+if [[ "$LAUNCHER" != slurm ]]; then
+    rm -f "$SWEEP/slurm_jobs.tsv"  # an earlier Slurm run's job states would not describe this run's jobs
+fi
 if [[ "$LAUNCHER" == ray_cluster ]]; then
     # shellcheck source=cluster/ray/env.sh
     source cluster/ray/env.sh  # the address, the token, the loopback switch
@@ -109,7 +112,7 @@ fi
 if [[ "$LAUNCHER" == slurm ]]; then
     # Hydra stops waiting at the first Slurm job that failed; wait for the others, then list every job's state
     # (CANCELLED, TIMEOUT, ...) before aggregating.
-    "$PYTHON" cluster/slurm/sweep_jobs.py "$SWEEP" --wait >&2 || true
+    "$PYTHON" cluster/slurm/sweep_jobs.py "$SWEEP" --wait --timeout "${SLURM_WAIT_S:-3600}" >&2 || true
 fi
 echo "== training took $((SECONDS - start)) s (sweep status $status); aggregating into $OUT" >&2
 if [[ "$OUT" != experiments/table2 ]]; then

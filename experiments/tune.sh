@@ -25,7 +25,9 @@ status=0
 "$PYTHON" -m dqn_patrol.train -m hydra/sweeper=tune "hydra.sweeper.n_trials=$TRIALS" hydra/launcher=joblib \
     "${common[@]}" "hydra.sweep.dir=$SWEEP/trials" 'hydra.sweep.subdir=trial${hydra.job.num}' || status=$?
 if [[ $status -eq 0 ]]; then
-    read -r -a best <<<"$("$PYTHON" -m dqn_patrol.analysis.tune "$SWEEP/trials" --best-overrides)"
+    line="$("$PYTHON" -m dqn_patrol.analysis.tune "$SWEEP/trials" --best-overrides)" || exit
+    [[ -n "$line" ]] || { echo "error: $SWEEP/trials: no best trial to hold out" >&2; exit 1; }
+    read -r -a best <<<"$line"  # key=value overrides, none with a space (numbers and choices)
     "$PYTHON" -m dqn_patrol.train "${best[@]}" "seed=$HELD_OUT_SEED" "${common[@]}" \
         "hydra.run.dir=$SWEEP/held_out/best" || status=$?
     "$PYTHON" -m dqn_patrol.train variant=dqn "seed=$HELD_OUT_SEED" "${common[@]}" \

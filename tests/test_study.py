@@ -48,3 +48,20 @@ def test_a_smoke_study_reports_its_cells_and_a_rerun_trains_nothing(tmp_path):
     again = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=900)
     assert again.returncode == 0 and again.stderr.count("already finished") == 2 * 26
     assert (out / "study.md").read_text() == md
+
+
+@pytest.mark.slow
+def test_a_smoke_study_of_parts_b_e_f_writes_their_tables_and_figures(tmp_path):
+    sweep, out = tmp_path / "sweep", tmp_path / "report"
+    cmd = [PYTHON, "-m", "experiments.study", "--seeds", "2", "--budget", "700", "--parts", "BEF"]
+    cmd += ["--sweep", str(sweep), "--out", str(out)]
+    proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=900)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    rows = list(csv.DictReader((out / "cells.csv").open()))
+    assert len(rows) == 16 + 24 + 6
+    assert {"mask_terminal", "hidden", "init", "rmsprop_init", "map", "map_seed", "segments"} <= set(rows[0])
+    md = (out / "study.md").read_text()
+    assert "## B. Tutorial fidelity" in md and "## E. Generality" in md and "## F. The refined threshold" in md
+    assert "Parts A and F together" in md  # part F's bands (over F alone here)
+    for figure in ("fidelity.png", "generality.png"):
+        assert (out / figure).stat().st_size > 1000, figure

@@ -9,11 +9,13 @@ cd "$(dirname "${BASH_SOURCE[0]}")"
 source ./common.sh
 export PATH="$PATH:/usr/sbin:/sbin"
 STOP_TIMEOUT_S="${STOP_TIMEOUT_S:-40}"
+[[ $EUID -eq 0 ]] || die "down.sh must run as root, as up.sh did: the daemons run as root
+(try: sudo bash cluster/slurm/down.sh)"
 
 # Jobs first: slurmd does not take its jobs' processes (slurmstepd and the job itself) down with it, by design.
 # scancel sends them SIGTERM, SIGKILL KillWait (30 s) later; wait for the controller to see them gone.
 if running slurmctld && running slurmd; then
-    jobs="$(squeue -h -o %A 2>/dev/null | sort -u | tr '\n' ' ')"
+    jobs="$(squeue -h -o %A 2>/dev/null | sort -u | tr '\n' ' ')" || jobs=""  # a controller that does not answer
     if [[ -n "${jobs// /}" ]]; then
         say "cancelling jobs $jobs"
         # shellcheck disable=SC2086

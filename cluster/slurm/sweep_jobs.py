@@ -93,6 +93,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("sweep", type=Path)
     parser.add_argument("--wait", action="store_true", help="wait until no job is pending or running")
+    parser.add_argument("--timeout", type=float, default=None, help="with --wait: give up after this many seconds")
     args = parser.parse_args(argv)
     ids, last = submitted_ids(args.sweep)
     if not ids:
@@ -101,7 +102,11 @@ def main(argv: list[str] | None = None) -> int:
     try:
         states = sacct(ids)
         told = False
+        deadline = None if args.timeout is None else time.monotonic() + args.timeout
         while args.wait and (busy := [i for i in ids if states.get(i, {}).get("State") in UNFINISHED]):
+            if deadline is not None and time.monotonic() > deadline:
+                print(f"gave up waiting after {args.timeout:g} s for {' '.join(busy)}", flush=True)
+                break
             if not told:
                 print(f"waiting for {len(busy)} Slurm jobs still pending or running: {' '.join(busy)}", flush=True)
                 told = True

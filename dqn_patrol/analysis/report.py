@@ -119,9 +119,9 @@ def _claims_section(jobs: Sequence[Job], resamples: int, seed: int) -> list[str]
         " test column says how each interval was made (changeable μ and μ = 1e-6 share each seed's run up to the"
         " switch: pairs). Verdict: supported when the interval excludes 1 on the claimed side; not supported when"
         " it lies on the other side, or holds 1 but excludes the claimed value; inconclusive otherwise. Seeds for"
-        " 80% power: how many seeds per arm (pairs, for a paired claim) a test of the mean log ratio (of the rates,"
-        " for completion) needs to find the measured effect 4 times in 5 at the 5% level, from the measured spread"
-        " (a power analysis; the effect is itself an estimate, so a planning figure).",
+        " 80% power: how many seeds per arm (pairs, for a paired claim) a test of the mean log ratio (of the"
+        " difference of rates, for completion) needs to find the measured effect 4 times in 5 at the 5% level,"
+        " from the measured spread (a power analysis; the effect is itself an estimate, so a planning figure).",
         "",
         "| Claim | Paper | Ours: measured as | Ratio | 95% CI | n | Claimed value in CI | Test | Verdict | Seeds for"
         " 80% power |",
@@ -158,8 +158,9 @@ def _claims_section(jobs: Sequence[Job], resamples: int, seed: int) -> list[str]
             lines += [
                 "",
                 f"**Seeds:** {tag} needs about {c.needed} seeds for 80% power at its measured effect and spread, "
-                f"with {n} here: `make table2 SEEDS={c.needed}` would decide "
-                + ("its direction." if c.ci is not None and c.ci[0] <= 1 <= c.ci[1] else "it."),
+                f"with {n} here: `make table2 SEEDS={c.needed}` has an 80% chance to decide "
+                + ("its direction" if c.ci is not None and c.ci[0] <= 1 <= c.ci[1] else "it")
+                + " if the measured effect is the real one (a smaller one needs more).",
             ]
     return lines
 
@@ -182,11 +183,12 @@ def _measures_section(jobs: Sequence[Job], groups: Sequence[str], resamples: int
     keys = list(rows)
     for g in groups:
         runs = [j for j in jobs if j.finished and j.group == g]
-        done = [j.value("first_greedy_loop_learn_step") is not None for j in runs]
-        times = np.array([float(j.value(TO_LOOP)) for j in runs if j.value(TO_LOOP) is not None])
-        observed = np.array([d for j, d in zip(runs, done, strict=True) if j.value(TO_LOOP) is not None])
-        lo, hi = clopper_pearson(sum(done), len(runs)) if runs else (math.nan, math.nan)
-        rows[keys[0]].append(f"{sum(done)}/{len(runs)} [{lo:.0%}, {hi:.0%}]" if runs else "—")
+        completed = sum(bool(j.value("greedy_loop_completed")) for j in runs)  # the patrol at the end
+        timed = [j for j in runs if j.value(TO_LOOP) is not None]
+        times = np.array([float(j.value(TO_LOOP)) for j in timed])
+        observed = np.array([j.value("first_greedy_loop_learn_step") is not None for j in timed])
+        lo, hi = clopper_pearson(completed, len(runs)) if runs else (math.nan, math.nan)
+        rows[keys[0]].append(f"{completed}/{len(runs)} [{lo:.0%}, {hi:.0%}]" if runs else "—")
         median = km_median(times, observed) if times.size else None
         rows[keys[1]].append(f"{median:.0f}" if median is not None else "not reached")
         if times.size:

@@ -440,7 +440,8 @@ class Training:
                 if signum == self.interrupted and time.monotonic() - first[0] < SAME_REQUEST_S:
                     return
                 raise KeyboardInterrupt  # asked twice: stop without saving
-            self.interrupted, first[0] = signum, time.monotonic()
+            first[0] = time.monotonic()  # before self.interrupted: the next signal compares with it
+            self.interrupted = signum
 
         return {signum: signal.signal(signum, ask) for signum in (signal.SIGINT, signal.SIGTERM)}
 

@@ -13,6 +13,9 @@ defaults:
 direction: minimize
 n_trials: 30
 n_jobs: 2  # trials per batch: TPE suggests this many at once, the launcher runs them side by side
+# A trial with a diverged seed (a large agent.lr) fails its job; Optuna records it as FAIL and the study goes on
+# (the plugin's default, 0, ends the study at the first failure, and the seeded rerun would fail the same way).
+max_failure_rate: 1.0
 sampler:
   seed: 0
 params:
