@@ -85,11 +85,33 @@ keep_going() {  # run a command; remember the first failure instead of stopping 
     "$@" || rc=$?
     if [[ $rc -ne 0 && $status -eq 0 ]]; then status=$rc; fi
 }
+# With BATCHED=1, a group (one job) whose every seed has its metrics.json is finished: it is left out of the
+# sweep rather than submitted again (on a cluster, a job), and reported from its files. BATCHED=0 submits every
+# run; a finished one reports itself in a second or two.
+unfinished() {  # the variants among $2.. of sweep part $1 that still have a seed to train, comma-separated
+    local part=$1 todo=() v s
+    shift
+    for v in "$@"; do
+        for ((s = 0; s < SEEDS; s++)); do
+            local dir="$SWEEP/$part/$v"
+            [[ "$SEEDS" == 1 ]] || dir="$dir/seed$s"
+            if [[ "$BATCHED" != 1 || ! -f "$dir/metrics.json" ]]; then
+                todo+=("$v")
+                break
+            fi
+        done
+    done
+    (IFS=,; echo "${todo[*]}")
+}
 variants() {
-    "$PYTHON" -m dqn_patrol.train -m variant=dqn,mu05,mu1e6,changeable "${common[@]}" \
+    local todo
+    todo="$(unfinished variants dqn mu05 mu1e6 changeable)"
+    if [[ -z "$todo" ]]; then echo "== variants: every group finished, nothing to train" >&2; return 0; fi
+    "$PYTHON" -m dqn_patrol.train -m "variant=$todo" "${common[@]}" \
         "train.max_env_steps=$MAX_ENV_STEPS" "hydra.sweep.dir=$SWEEP/variants" "hydra.sweep.subdir=$subdir"
 }
 ablation() {
+    if [[ -z "$(unfinished segments1 dqn)" ]]; then echo "== ablation: finished, nothing to train" >&2; return 0; fi
     "$PYTHON" -m dqn_patrol.train -m variant=dqn env.segments=1 "${common[@]}" \
         "train.max_env_steps=$ABLATION_MAX_ENV_STEPS" "hydra.sweep.dir=$SWEEP/segments1" "hydra.sweep.subdir=$subdir"
 }

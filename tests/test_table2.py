@@ -260,6 +260,12 @@ def test_table2_script_batched_and_not_give_the_same_runs(tmp_path):
         )
         assert proc.returncode == 0, proc.stderr[-3000:]
         assert "10 runs finished, 0 failed" in proc.stdout + proc.stderr
+        if batched == "1":  # run again: every group is finished, so no job is launched, and the report is the same
+            again = subprocess.run(
+                ["bash", "experiments/table2.sh"], cwd=ROOT, env=env, capture_output=True, text=True, timeout=600
+            )
+            assert again.returncode == 0 and "variants: every group finished, nothing to train" in again.stderr
+            assert "ablation: finished, nothing to train" in again.stderr and "Launching" not in again.stderr
         with (out / "runs.csv").open() as fh:
             runs = sorted(csv.DictReader(fh), key=lambda r: (r["group"], r["seed"]))
         rows[batched] = [{k: v for k, v in r.items() if k not in HOW_RUN} for r in runs]
