@@ -55,7 +55,7 @@ if [[ "$LAUNCHER" == slurm ]]; then
     fi
     if ! sinfo -h -o %P >/dev/null 2>&1; then
         echo "error: LAUNCHER=slurm: no Slurm cluster answers (sinfo, SLURM_CONF=${SLURM_CONF:-unset});" \
-            "start the local one with: sudo bash cluster/slurm/up.sh" >&2
+            "start the local one with: make slurm-up (as root)" >&2
         exit 2
     fi
     echo "== Slurm: SLURM_CONF=${SLURM_CONF:-/etc/slurm/slurm.conf (the default)}" >&2
