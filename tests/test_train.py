@@ -238,3 +238,38 @@ def test_the_tutorial_code_s_initialisation_and_rmsprop_start(tmp_path):
         losses[name] = np.load(tmp_path / name / "losses.npy")
     np.testing.assert_allclose(losses["hand"][:10], losses["autograd"][:10], rtol=1e-4)
     assert not np.allclose(losses["hand"][1:10], losses["v0"][1:10])  # the start of v changes the updates
+
+
+def test_the_burst_writer_hands_every_point_over_in_order_and_drains_on_flush_and_close():
+    from dqn_patrol.run.record import BurstWriter
+
+    class Fake:
+        def __init__(self) -> None:
+            self.points: list[tuple[str, float, int]] = []
+            self.flushed = self.closed = 0
+
+        def add_scalar(self, tag: str, value: float, step: int) -> None:
+            self.points.append((tag, value, step))
+
+        def flush(self) -> None:
+            self.flushed += 1
+
+        def close(self) -> None:
+            self.closed += 1
+
+    fake = Fake()
+    w = BurstWriter(fake)
+    sent = [(f"t{i % 3}", float(i), i) for i in range(BurstWriter.BURST + 5)]
+    for point in sent[: BurstWriter.BURST - 1]:
+        w.add_scalar(*point)
+    assert fake.points == []  # held until a burst is full
+    w.add_scalar(*sent[BurstWriter.BURST - 1])
+    assert fake.points == sent[: BurstWriter.BURST]
+    for point in sent[BurstWriter.BURST : BurstWriter.BURST + 2]:
+        w.add_scalar(*point)
+    w.flush()  # a checkpoint: every point so far reaches the file writer
+    assert fake.points == sent[: BurstWriter.BURST + 2] and fake.flushed == 1
+    for point in sent[BurstWriter.BURST + 2 :]:
+        w.add_scalar(*point)
+    w.close()
+    assert fake.points == sent and fake.closed == 1

@@ -41,6 +41,7 @@ from dqn_patrol.run.memory import check_memory
 from dqn_patrol.run.record import (
     LOSSES,
     METRICS,
+    BurstWriter,
     Progress,
     compact_events,
     log_learn,
@@ -285,7 +286,7 @@ class Training:
                 purge = 0
             if purge is not None:
                 compact_events(tb, purge)
-            seed.writer = SummaryWriter(str(tb))
+            seed.writer = BurstWriter(SummaryWriter(str(tb)))
         if restored:
             log.warning(f"resuming {self.run_dir} at env step {self.env_steps}")
         bar = self._progress_bar()

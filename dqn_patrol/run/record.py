@@ -55,6 +55,40 @@ class Progress:
                 p.first_exploring_loop_learn_step = learn_steps
 
 
+class BurstWriter:
+    """A TensorBoard ``SummaryWriter`` that takes scalars in bursts of ``BURST`` points.
+
+    The writer's thread wakes for every point it is handed and then competes with the training loop for the
+    interpreter; handing it the points in bursts wakes it once a burst, for the same points in the same order
+    (make bench measures both). ``flush`` and ``close`` hand over what is held first, so a checkpoint still has
+    every point up to it on disk.
+    """
+
+    BURST = 64
+
+    def __init__(self, writer: Any) -> None:
+        self.writer = writer
+        self.held: list[tuple[str, float, int]] = []
+
+    def add_scalar(self, tag: str, value: float, step: int) -> None:
+        self.held.append((tag, value, step))
+        if len(self.held) >= self.BURST:
+            self._hand_over()
+
+    def _hand_over(self) -> None:
+        for tag, value, step in self.held:
+            self.writer.add_scalar(tag, value, step)
+        self.held.clear()
+
+    def flush(self) -> None:
+        self._hand_over()
+        self.writer.flush()
+
+    def close(self) -> None:
+        self._hand_over()
+        self.writer.close()
+
+
 def log_learn(writer: Any, p: Progress, loss: float, step: int, cfg: Config, mu: float, segment: int) -> None:
     """TensorBoard, x = learning step: the mean loss every ``train.log_every`` learning steps, the episodes' means
     and the schedule every ``train.log_stats_every`` (a point costs the loop about a millisecond: make bench)."""
