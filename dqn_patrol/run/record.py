@@ -91,7 +91,7 @@ class BurstWriter:
 
 def log_learn(writer: Any, p: Progress, loss: float, step: int, cfg: Config, mu: float, segment: int) -> None:
     """TensorBoard, x = learning step: the mean loss every ``train.log_every`` learning steps, the episodes' means
-    and the schedule every ``train.log_stats_every`` (a point costs the loop about a millisecond: make bench)."""
+    and the schedule every ``train.log_stats_every`` (make bench gives the cost of a point)."""
     w, t = p.window, cfg.train
     w["loss"] += loss
     w["n"] += 1
