@@ -35,6 +35,7 @@ from typing import Any
 
 import numpy as np
 
+from dqn_patrol.analysis.figures import save_figure
 from dqn_patrol.reward import loiter_threshold
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -361,8 +362,7 @@ def plot_boundary(rows: list[dict[str, Any]], path: Path, k: float) -> None:
     ax.legend(loc="lower left", fontsize=8)
     ax.set_title("The loitering boundary (95% exact intervals)")
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    save_figure(fig, path, dpi=110)
 
 
 def part_b(rows: list[dict[str, Any]], runs: dict[str, list[dict[str, Any]]], horizon: int, out: Path) -> list[str]:
@@ -421,8 +421,7 @@ def plot_ratios(bars: list[tuple[str, float, float, float]], path: Path) -> None
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    save_figure(fig, path, dpi=110)
 
 
 def plot_survival(curves: list[tuple[str, np.ndarray, np.ndarray]], path: Path, budget: int, title: str) -> None:
@@ -444,8 +443,7 @@ def plot_survival(curves: list[tuple[str, np.ndarray, np.ndarray]], path: Path, 
     ax.set_title(title)
     ax.legend(fontsize=8)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    save_figure(fig, path, dpi=110)
 
 
 def part_c(rows: list[dict[str, Any]], runs: dict[str, list[dict[str, Any]]], budget: int, out: Path) -> list[str]:
@@ -567,8 +565,7 @@ def plot_generality(rows: list[dict[str, Any]], path: Path) -> None:
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    save_figure(fig, path, dpi=110)
 
 
 def report(seeds: int, sweep: Path, out: Path, todo: list[Cell], env_steps: int) -> None:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import csv
 import json
 import subprocess
+from pathlib import Path
 
 import pytest
 
@@ -24,13 +25,19 @@ def test_every_cell_is_named_by_its_factors_and_the_parts_are_the_study_s():
     assert all("train.stop_on_loop=false" in c.overrides for c in grid if c.part == "B")  # a fixed horizon
 
 
-@pytest.mark.slow
-def test_a_smoke_study_reports_its_cells_and_a_rerun_trains_nothing(tmp_path):
+def smoke_study(tmp_path, parts: str) -> tuple[Path, Path, list[str]]:
+    """Run a 2-seed, 700-step study of ``parts``; its sweep dir, report dir and command (asserting it succeeded)."""
     sweep, out = tmp_path / "sweep", tmp_path / "report"
-    cmd = [PYTHON, "-m", "experiments.study", "--seeds", "2", "--budget", "700", "--parts", "ACD"]
+    cmd = [PYTHON, "-m", "experiments.study", "--seeds", "2", "--budget", "700", "--parts", parts]
     cmd += ["--sweep", str(sweep), "--out", str(out)]
     proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=900)
     assert proc.returncode == 0, proc.stderr[-3000:]
+    return sweep, out, cmd
+
+
+@pytest.mark.slow
+def test_a_smoke_study_reports_its_cells_and_a_rerun_trains_nothing(tmp_path):
+    sweep, out, cmd = smoke_study(tmp_path, "ACD")
     rows = list(csv.DictReader((out / "cells.csv").open()))
     assert len(rows) == 16 + 4 + 6 and all(r["n_seeds"] == "2" for r in rows)
     assert {"mu", "gamma", "completion_rate", "completion_low", "iqm_steps_to_first_loop", "shaping"} <= set(rows[0])
@@ -52,11 +59,7 @@ def test_a_smoke_study_reports_its_cells_and_a_rerun_trains_nothing(tmp_path):
 
 @pytest.mark.slow
 def test_a_smoke_study_of_parts_b_e_f_writes_their_tables_and_figures(tmp_path):
-    sweep, out = tmp_path / "sweep", tmp_path / "report"
-    cmd = [PYTHON, "-m", "experiments.study", "--seeds", "2", "--budget", "700", "--parts", "BEF"]
-    cmd += ["--sweep", str(sweep), "--out", str(out)]
-    proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=900)
-    assert proc.returncode == 0, proc.stderr[-3000:]
+    _, out, _ = smoke_study(tmp_path, "BEF")
     rows = list(csv.DictReader((out / "cells.csv").open()))
     assert len(rows) == 16 + 24 + 6
     assert {"mask_terminal", "hidden", "init", "rmsprop_init", "map", "map_seed", "segments"} <= set(rows[0])

@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from dqn_patrol.analysis.figures import save_figure
 from dqn_patrol.analysis.stats import clopper_pearson
 
 PRESETS = ("dqn", "double", "dueling", "nstep", "per", "rainbow_lite")
@@ -212,8 +213,7 @@ def plot(runs: list[Run], out: Path) -> None:
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
     fig.tight_layout()
-    fig.savefig(out, dpi=100)
-    plt.close(fig)
+    save_figure(fig, out)
 
 
 def main(argv: list[str] | None = None) -> None:

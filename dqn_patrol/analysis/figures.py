@@ -17,11 +17,12 @@ from dqn_patrol.analysis.table import TABLE_METRICS, summarise
 from dqn_patrol.convergence import WINDOW, moving_average, smoothed_steps
 
 
-def _save(fig: Any, path: Path) -> None:
+def save_figure(fig: Any, path: Path, dpi: int = 100) -> None:
+    """Write ``fig`` to ``path`` as a PNG whole or not at all (a temporary file, then a rename), and close it."""
     import matplotlib.pyplot as plt
 
     tmp = path.with_name(f".{path.name}.tmp")
-    fig.savefig(tmp, dpi=100, format="png")
+    fig.savefig(tmp, dpi=dpi, format="png")
     plt.close(fig)
     os.replace(tmp, path)
 
@@ -82,7 +83,7 @@ def plot_loss_curves(jobs: Sequence[Job], groups: Sequence[str], out: Path) -> N
             ax.legend(fontsize=7)
     fig.suptitle("Training loss vs learning step (cf. Figures 7 and 8)")
     fig.tight_layout()
-    _save(fig, out)
+    save_figure(fig, out)
 
 
 def plot_metrics(jobs: Sequence[Job], groups: Sequence[str], out: Path, resamples: int, seed: int) -> None:
@@ -105,4 +106,4 @@ def plot_metrics(jobs: Sequence[Job], groups: Sequence[str], out: Path, resample
         ax.set_xlim(-0.5, len(groups) - 0.5)
     fig.suptitle("Table 2: ours (mean, 95% bootstrap CI) and the paper's (red x)")
     fig.tight_layout()
-    _save(fig, out)
+    save_figure(fig, out)

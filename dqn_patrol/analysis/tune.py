@@ -19,6 +19,7 @@ from typing import Any
 
 import yaml
 
+from dqn_patrol.analysis.figures import save_figure
 from dqn_patrol.analysis.objective import NAME, objective, steps_to_first_loop
 from dqn_patrol.analysis.stats import clopper_pearson, iqm, stratified_bootstrap_ci
 
@@ -225,8 +226,7 @@ def plot(trials: list[Trial], out: Path) -> None:
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
     fig.tight_layout()
-    fig.savefig(out, dpi=100)
-    plt.close(fig)
+    save_figure(fig, out)
 
 
 def main(argv: list[str] | None = None) -> None:
