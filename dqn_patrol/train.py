@@ -94,10 +94,11 @@ def main(dcfg: DictConfig) -> float:
 def sweep_checks(overrides: list[str]) -> list[list[str]]:
     """The single runs that check every value of a sweep: each swept value once, the other keys at their first.
 
-    That is one run per value rather than the whole product, and it finds any value that is bad by itself.
-    Interval sweeps (for a tuner) have no values to list and are left to the tuner.
+    That is one run per value rather than the whole product, and it finds any value that is bad by itself. An
+    interval (a tuner's range) is checked at both its ends.
     """
     from hydra.core.override_parser.overrides_parser import OverridesParser
+    from hydra.core.override_parser.types import IntervalSweep
 
     parsed = OverridesParser.create().parse_overrides(overrides)
     values: list[tuple[str, list[str]]] = []
@@ -107,6 +108,12 @@ def sweep_checks(overrides: list[str]) -> list[list[str]]:
             values.append((line, [line]))
         elif o.value_type is not None and o.value_type.name in ("CHOICE_SWEEP", "SIMPLE_CHOICE_SWEEP", "RANGE_SWEEP"):
             values.append((line, [f"{key}={v}" for v in o.sweep_string_iterator()]))
+        elif o.value_type is not None and o.value_type.name == "INTERVAL_SWEEP":
+            # A tuner's range: both ends, as the parser gives them to the tuner (floats, so an int key wants a
+            # range() or a choice()), so that a range no trial could run with is refused here, not in every trial.
+            interval = o.value()
+            assert isinstance(interval, IntervalSweep)
+            values.append((line, [f"{key}={v}" for v in (interval.start, interval.end)]))
     first = [options[0] for _, options in values]
     jobs = [first]
     for i, (_, options) in enumerate(values):

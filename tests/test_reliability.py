@@ -334,6 +334,8 @@ def test_run_killed_before_any_checkpoint_restarts_and_says_so(tmp_path):
         ["variant=dqn,nope"],
         ["agent.lr=0.01", "env.segments=range(-1,2)"],
         ["seed=0,1", "agent.optimizer=rmsprop,adamw"],
+        ["agent.lr=interval(-1,-0.5)"],  # a tuner's range that no trial could run with
+        ["mu=tag(log, interval(0.01,2))"],
     ],
 )
 def test_a_bad_value_inside_a_multirun_is_refused_in_one_line_before_any_job(tmp_path, capsys, sweep_args):
@@ -344,6 +346,13 @@ def test_a_bad_value_inside_a_multirun_is_refused_in_one_line_before_any_job(tmp
         proc = train_cli("-m", *sweep_args, "train.progress=false", f"hydra.sweep.dir={sweep}")
         assert_one_line_error(proc, "agent.lr=-1")
         assert not sweep.exists()
+
+
+def test_a_tuners_range_is_checked_at_both_ends():
+    from dqn_patrol.train import sweep_checks
+
+    jobs = sweep_checks(["seed=0", "agent.lr=tag(log, interval(0.001,0.1))"])
+    assert jobs == [["seed=0", "agent.lr=0.001"], ["seed=0", "agent.lr=0.1"]]
 
 
 @pytest.mark.parametrize(
