@@ -102,7 +102,10 @@ def test_evaluate_reports_completion_and_return_over_episodes(small_run):
     assert 0 <= low <= greedy["completion_rate"] <= high <= 1 and high - low > 0.3  # 5 episodes: wide
     noisy = dqn_patrol.evaluate(result.run_dir, episodes=20, epsilon=0.5, seed=1)
     assert noisy == dqn_patrol.evaluate(result.run_dir, episodes=20, epsilon=0.5, seed=1)
-    assert noisy["mean_return"] != dqn_patrol.evaluate(result.run_dir, episodes=20, epsilon=0.5, seed=2)["mean_return"]
+    other = dqn_patrol.evaluate(result.run_dir, episodes=20, epsilon=0.5, seed=2)
+    # Another seed, other random actions: their returns can all be -1 where the policy collides at once (it does
+    # on some CPUs, whose float rounding trains another policy), but the paths still differ in length.
+    assert (noisy["mean_return"], noisy["mean_path_length"]) != (other["mean_return"], other["mean_path_length"])
     for bad in ({"episodes": 0}, {"epsilon": 1.5}):
         with pytest.raises(ConfigError):
             dqn_patrol.evaluate(result.run_dir, **bad)

@@ -10,6 +10,7 @@ import pytest
 import torch
 
 from dqn_patrol.config import AgentConfig
+from dqn_patrol.dqn import network
 from dqn_patrol.dqn.learner import HandLearner, TorchLearner, clip_grad_norm, make_learner
 from dqn_patrol.dqn.losses import td_loss, td_loss_torch
 from dqn_patrol.dqn.network import QNetwork, backward, forward, greedy_actions
@@ -107,6 +108,23 @@ def linear_params(net: QNetwork) -> list[torch.Tensor]:
     return [p for linear in net.linears() for p in (linear.weight, linear.bias)]
 
 
+def test_bias_and_relu_in_torch_and_in_numpy_give_the_same_values(monkeypatch):
+    """Both paths of a hidden layer's z <- relu(z + b), on values that include exact zeros, -0 and NaN."""
+    rng = np.random.default_rng(0)
+    z = rng.normal(size=(3, 40, 70)).astype(np.float32)
+    b = rng.normal(size=(3, 1, 70)).astype(np.float32)
+    z[0, :5] = -b[0]  # z + b exactly 0
+    z[1, :5], b[1, 0, :3] = -0.0, -0.0
+    z[2, :5] = np.nan
+    out = {}
+    for name, threshold in (("numpy", z.size + 1), ("torch", 1)):
+        monkeypatch.setattr(network, "TORCH_ELEMENTWISE_MIN", threshold)
+        out[name] = z.copy()
+        network._add_bias_relu(out[name], b)
+    np.testing.assert_array_equal(out["torch"], out["numpy"])  # NaN where NaN; -0 equals +0
+    assert (out["numpy"] >= 0).sum() == (out["torch"] >= 0).sum() > 0.4 * z.size
+
+
 def test_gradient_clipping_is_torchs_per_agent():
     learner = HandLearner(nets(2), agent_cfg())
     rng = np.random.default_rng(0)
@@ -163,8 +181,16 @@ def test_every_combination_follows_autograd(double, dueling, loss, weighted, max
 @pytest.mark.parametrize(
     ("double", "dueling", "tau", "max_grad_norm"), list(itertools.product([False, True], repeat=4))
 )
-def test_agent_k_of_a_batch_steps_as_it_does_alone_bit_for_bit(double, dueling, tau, max_grad_norm):
-    """Agent k's numbers never depend on the others', also after agents leave the batch (keep)."""
+@pytest.mark.parametrize("torch_from", [None, 100], ids=["default", "batch-in-torch"])
+def test_agent_k_of_a_batch_steps_as_it_does_alone_bit_for_bit(
+    double, dueling, tau, max_grad_norm, torch_from, monkeypatch
+):
+    """Agent k's numbers never depend on the others', also after agents leave the batch (keep).
+
+    ``batch-in-torch``: the batch's activations (4 x 8 x 8 = 256 entries) take torch's bias and ReLU, the single
+    agents' (64) numpy's, as a K = 32 batch and its single runs do at the default sizes."""
+    if torch_from is not None:
+        monkeypatch.setattr(network, "TORCH_ELEMENTWISE_MIN", torch_from)
     cfg = agent_cfg(
         double=double,
         dueling=dueling,

@@ -35,14 +35,27 @@ def layer_shapes(obs_dim: int, hidden: Sequence[int], n_actions: int, dueling: b
     return [*shapes, (sizes[-1], 1), (sizes[-1], n_actions)] if dueling else [*shapes, (sizes[-1], n_actions)]
 
 
+TORCH_ELEMENTWISE_MIN = 8192  # elements from which a layer's bias and ReLU run in torch
+
+
+def _add_bias_relu(z: np.ndarray, b: np.ndarray) -> None:
+    """z <- relu(z + b) in place. Large arrays (K stacked agents' minibatches) go through torch's kernels on the
+    same memory, small ones stay in numpy, whose call costs less: the two give the same values (they may differ
+    only in the sign of an exact zero, -0 against +0, which no later sum, product or comparison can tell)."""
+    if z.size >= TORCH_ELEMENTWISE_MIN:
+        torch.from_numpy(z).add_(torch.from_numpy(b)).relu_()
+    else:
+        z += b
+        np.maximum(z, 0.0, out=z)
+
+
 def forward(layers: Sequence[Layer], x: np.ndarray, dueling: bool) -> list[np.ndarray]:
     """The activations [h_0 = x, h_1, ..., h_H, Q] of K stacked networks for inputs ``x`` (K, M, in)."""
     hs = [x]
     n_hidden = len(layers) - (2 if dueling else 1)
     for w, b in layers[:n_hidden]:
         z = np.matmul(x, w)
-        z += b
-        np.maximum(z, 0.0, out=z)  # ReLU between layers, none in the head
+        _add_bias_relu(z, b)  # ReLU between layers, none in the head
         hs.append(z)
         x = z
     if dueling:
@@ -78,8 +91,7 @@ def _param_grads(h: np.ndarray, dz: np.ndarray, grad: Layer, ones: np.ndarray) -
 
 
 def _back(dz: np.ndarray, w: np.ndarray) -> np.ndarray:
-    # W^T copied contiguous first: the product is markedly faster than on the transposed view.
-    return np.matmul(dz, np.ascontiguousarray(w.transpose(0, 2, 1)))
+    return np.matmul(dz, w.transpose(0, 2, 1))  # dz_l W_l^T (BLAS reads the transposed view as it is)
 
 
 def backward(
