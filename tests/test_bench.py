@@ -33,6 +33,7 @@ def test_quick_bench_writes_every_section(quick_report: tuple[str, dict]) -> Non
     assert "CPU:" in text and "torch " in text
     assert "steps/s" in text
     assert "Speed goals: one agent at >= 10x" in text and "K = 32 agents at >= 25x" in text
+    assert "Ceiling of one agent's arithmetic" in text and raw["ceiling_single"]["k"] == 1
     assert "Overhead of TensorBoard logging" in text
     assert len(raw["log_ab"]["diffs_pct"]) == len(raw["log_ab"]["on_s"]) == 2  # in-process pairs (quick)
     assert "644 bytes" in text  # 4 * (2 * 79 + 3) for the default ptz observation

@@ -71,13 +71,14 @@ def matmul_peak(repeats: int = 7, n: int = 1024) -> float:
     return 2 * n**3 / best
 
 
-def arithmetic_ceiling(budget: Budget) -> dict[str, Any]:
+def arithmetic_ceiling(budget: Budget, k: int | None = None) -> dict[str, Any]:
     """The batch's arithmetic alone, in this process: K agents' replay sample + learning step, and acting.
 
-    An upper bound on ``train.num_seeds=K``: if the env, the Python of the loop, logging and the greedy patrols
-    cost nothing, K agents would still spend one stacked learning step every ``learn_every`` env steps and one
-    stacked Eval_net forward every step. The memory holds real transitions (random actions in the real envs);
-    nothing else evicts the weights from the caches between calls, as the real loop's other work does.
+    An upper bound on ``train.num_seeds=K`` (K = ``k``, by default the budget's batched K; 1 bounds one agent):
+    if the env, the Python of the loop, logging and the greedy patrols cost nothing, K agents would still spend
+    one stacked learning step every ``learn_every`` env steps and one stacked Eval_net forward every step. The
+    memory holds real transitions (random actions in the real envs); nothing else evicts the weights from the
+    caches between calls, as the real loop's other work does.
     """
     import torch
 
@@ -89,14 +90,14 @@ def arithmetic_ceiling(budget: Budget) -> dict[str, Any]:
 
     torch.set_num_threads(1)  # as the loop runs (the optimizer's in-place ops are torch's)
     cfg = compose_config([])
-    k, a = budget.batched_k, cfg.agent
+    k, a = k or budget.batched_k, cfg.agent
     env = make_env(cfg)
     shapes = layer_shapes(env.obs_dim, a.hidden, env.n_actions, a.dueling)
     replay = new_memory(cfg, k)
     obs = fill([replay], cfg, k, min(a.memory_size, budget.batched_steps))
     learner = build_learner(cfg, k)
     step = LearningStep(cfg, replay, learner)
-    calls = max(20, budget.batched_steps // a.learn_every // 20)
+    calls = max(20, budget.batched_steps // a.learn_every // 20) * (20 if k == 1 else 1)  # K = 1: ~30x cheaper
     rounds: list[dict[str, float]] = []  # per round: seconds per call of the sample, the learning step, acting
     with flush_denormals():
         for _ in range(5):

@@ -66,6 +66,7 @@ def measure(budget: Budget, quick: bool) -> dict[str, Any]:
         tmp = Path(tmp_name)
         res["throughput"] = throughput(budget, tmp)
         res["ceiling"] = arithmetic_ceiling(budget)
+        res["ceiling_single"] = arithmetic_ceiling(budget, k=1)
         res["batched_breakdown"] = batched_breakdown(budget, tmp)
         res["env"] = env_ceiling(budget)
         res["profile"] = profile(budget, tmp)
