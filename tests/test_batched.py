@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from dqn_patrol.config import ALGOS, compose_config
+from dqn_patrol.dqn import network
 from dqn_patrol.evaluate import evaluate
 from dqn_patrol.run.checkpoint import CheckpointError, load_checkpoint
 from dqn_patrol.train import CHECKPOINT_FORMAT, Training, TrainingError, train
@@ -139,8 +140,12 @@ PRESETS = [a for a in ALGOS if a != "dqn"]  # every file of conf/algo/
 
 
 @pytest.mark.parametrize("algo", PRESETS)
-def test_every_preset_batched_equals_its_single_runs(tmp_path, algo):
-    """Each extension preset: seed 1 in a batch of 2 is its single run, bit for bit (losses and metrics)."""
+def test_every_preset_batched_equals_its_single_runs(tmp_path, algo, monkeypatch):
+    """Each extension preset: seed 1 in a batch of 2 is its single run, bit for bit (losses and metrics).
+
+    The batch's minibatch activations (2 x 32 x 64) take torch's bias and ReLU, the single run's (1 x 32 x 64)
+    numpy's, as a batch of 32 and its single runs do at the default threshold."""
+    monkeypatch.setattr(network, "TORCH_ELEMENTWISE_MIN", 2 * 32 * 64)
     extra = [f"algo={algo}", "agent.tau=0.05"] if algo == "rainbow_lite" else [f"algo={algo}"]
     extra += ["agent.max_grad_norm=1.0"] if algo == "per" else []
     batch = train(compose_config(["train.num_seeds=2", *extra, *TINY]), tmp_path / "b")

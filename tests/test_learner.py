@@ -187,8 +187,9 @@ def test_agent_k_of_a_batch_steps_as_it_does_alone_bit_for_bit(
 ):
     """Agent k's numbers never depend on the others', also after agents leave the batch (keep).
 
-    ``batch-in-torch``: the batch's activations (4 x 8 x 8 = 256 entries) take torch's bias and ReLU, the single
-    agents' (64) numpy's, as a K = 32 batch and its single runs do at the default sizes."""
+    ``batch-in-torch``: the batch's first-layer activations (4 x 8 x 8 = 256 entries, 128 after ``keep``) and
+    second-layer ones (160) take torch's bias and ReLU, the single agents' (64 and 40) numpy's, as a K = 32 batch
+    and its single runs do at the default sizes."""
     if torch_from is not None:
         monkeypatch.setattr(network, "TORCH_ELEMENTWISE_MIN", torch_from)
     cfg = agent_cfg(

@@ -40,8 +40,10 @@ TORCH_ELEMENTWISE_MIN = 8192  # elements from which a layer's bias and ReLU run 
 
 def _add_bias_relu(z: np.ndarray, b: np.ndarray) -> None:
     """z <- relu(z + b) in place. Large arrays (K stacked agents' minibatches) go through torch's kernels on the
-    same memory, small ones stay in numpy, whose call costs less: the two give the same values (they may differ
-    only in the sign of an exact zero, -0 against +0, which no later sum, product or comparison can tell)."""
+    same memory, small ones stay in numpy, whose call costs less. The two give the same values: they differ at
+    most in the sign of an exact zero (relu(-0) is -0 in torch, +0 in numpy). Every nonzero number computed
+    from it is the same; a +-0 added to a sum, a parameter or an optimizer state changes nothing, and nothing
+    divides by an activation or stores one."""
     if z.size >= TORCH_ELEMENTWISE_MIN:
         torch.from_numpy(z).add_(torch.from_numpy(b)).relu_()
     else:

@@ -97,7 +97,8 @@ def arithmetic_ceiling(budget: Budget, k: int | None = None) -> dict[str, Any]:
     obs = fill([replay], cfg, k, min(a.memory_size, budget.batched_steps))
     learner = build_learner(cfg, k)
     step = LearningStep(cfg, replay, learner)
-    calls = max(20, budget.batched_steps // a.learn_every // 20) * (20 if k == 1 else 1)  # K = 1: ~30x cheaper
+    calls = max(20, budget.batched_steps // a.learn_every // 20)
+    calls *= 20 if k == 1 else 1  # the far cheaper K = 1 step: more calls for the same precision
     rounds: list[dict[str, float]] = []  # per round: seconds per call of the sample, the learning step, acting
     with flush_denormals():
         for _ in range(5):
