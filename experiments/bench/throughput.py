@@ -245,7 +245,7 @@ def lines(res: dict[str, Any]) -> list[str]:
         out.append(
             "Stable-Baselines3: not available (stable-baselines3 is not installed: `pip install -e '.[bench]'`)."
         )
-        return [*out, ""]
+        return [*out, "", *_single_ceiling_lines(res)]
     ratios = [a["loop_sps"] / s["loop_sps"] for a, s in zip(tp["runs"]["ours"], tp["runs"]["sb3"], strict=True)]
     out += [
         "Per repeat (loop steps/s): ours "
@@ -268,22 +268,30 @@ def lines(res: dict[str, Any]) -> list[str]:
 
 
 def _single_ceiling_lines(res: dict[str, Any]) -> list[str]:
-    """What the one-agent goal leaves the loop, against one agent's arithmetic alone (``ceiling.py``, K = 1)."""
+    """One agent's arithmetic alone (``ceiling.py``, K = 1), and what the one-agent goal leaves the loop."""
     ce, sb3 = res.get("ceiling_single"), sb3_sps(res)
-    if ce is None or sb3 is None:
+    if ce is None:
         return []
     ours = summary(res["throughput"]["runs"]["ours"])
     us = 1e6
     per_step = ce["learn_s"] / ce["learn_every"] + ce["act_s"]  # the arithmetic of one env step
-    goal_step = 1 / (SINGLE_GOAL * sb3)
-    return [
+    line = (
         f"**Ceiling of one agent's arithmetic** (in one process, nothing else running, the fastest of "
         f"{len(ce['rounds'])} rounds): one replay sample + learning step takes {ce['learn_s'] * us:.0f} µs, one "
         f"acting forward {ce['act_s'] * us:.1f} µs. With a learning step every {ce['learn_every']} env steps, one "
         f"agent could not go faster than **{fmt(ce['sps'])} env steps/s** even if the env, the loop's Python, "
-        f"logging and the greedy patrols cost nothing: **{ce['sps'] / sb3:.1f}x** SB3. "
-        f"{SINGLE_GOAL:.0f}x SB3 allows {goal_step * us:.1f} µs an env step; this arithmetic takes "
-        f"{per_step * us:.1f} µs of it ({per_step / goal_step:.0%}), and the whole loop now "
-        f"{us / ours['loop_sps']:.1f} µs.",
+        f"logging and the greedy patrols cost nothing"
+    )
+    if sb3 is None:
+        return [
+            f"{line}; this arithmetic takes {per_step * us:.1f} µs an env step, the whole loop now "
+            f"{us / ours['loop_sps']:.1f} µs.",
+            "",
+        ]
+    goal_step = 1 / (SINGLE_GOAL * sb3)
+    return [
+        f"{line}: **{ce['sps'] / sb3:.1f}x** SB3. {SINGLE_GOAL:.0f}x SB3 allows {goal_step * us:.1f} µs an env "
+        f"step; this arithmetic takes {per_step * us:.1f} µs of it ({per_step / goal_step:.0%}), and the whole "
+        f"loop now {us / ours['loop_sps']:.1f} µs.",
         "",
     ]
