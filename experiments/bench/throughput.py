@@ -274,7 +274,7 @@ def _single_ceiling_lines(res: dict[str, Any]) -> list[str]:
         return []
     ours = summary(res["throughput"]["runs"]["ours"])
     us = 1e6
-    per_step = ce["learn_s"] / ce["learn_every"] + ce["act_s"]  # the arithmetic of one env step
+    per_step = ce["k"] / ce["sps"]  # the arithmetic of one env step (the ceiling's own sum)
     line = (
         f"**Ceiling of one agent's arithmetic** (in one process, nothing else running, the fastest of "
         f"{len(ce['rounds'])} rounds): one replay sample + learning step takes {ce['learn_s'] * us:.0f} µs, one "
