@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import subprocess
+from typing import Any
 
 import numpy as np
 import pytest
@@ -75,6 +76,12 @@ def test_quick_bench_splits_the_loop_and_the_learning_step(quick_report: tuple[s
     assert runs["batched_no_learning"][0]["learn_steps"] == 0
     assert runs["batched_no_learning"][0]["agent_steps"] == 4 * 300
     assert "What 25x at K = 4 would take" in text and ceiling["matmul_peak"] > 0
+    products = raw["products"]["by_k"]  # section 9: the products alone, at K = 1 and the batched K
+    assert set(products) == {"1", "4"}
+    for p in products.values():
+        assert p["calls"] == 14 and p["numpy_s"] > 0 and p["torch_bmm_s"] > 0  # 3 layers: 6 forward, 8 backward
+    assert products["4"]["flops"] == 4 * products["1"]["flops"]
+    assert "If one agent's step were its products alone" in text
 
 
 @pytest.mark.slow
@@ -174,3 +181,33 @@ def test_goal_verdict() -> None:
 
     assert goal_verdict(10.0, 10.0).startswith("**met**") and goal_verdict(9.99, 10.0).startswith("**not met**")
     assert "no SB3" in goal_verdict(None, 10.0)
+
+
+def test_learner_products_are_the_products_the_learner_calls(monkeypatch: pytest.MonkeyPatch) -> None:
+    from dqn_patrol.config import compose_config
+    from dqn_patrol.dqn.learner import HandLearner
+    from experiments.bench.learnstep import LearningStep, build_learner, fill, new_memory
+    from experiments.bench.products import learner_products
+
+    cfg = compose_config(["agent.memory_size=64", "agent.batch_size=8"])
+    memory = new_memory(cfg, 3)
+    fill([memory], cfg, 3, 40)
+    learner = build_learner(cfg, 3)
+    assert isinstance(learner, HandLearner)
+    step = LearningStep(cfg, memory, learner)
+    step()  # the first step copies Target_net: a later one is the common case
+    called: list[tuple[tuple[int, ...], tuple[int, ...]]] = []
+    matmul = np.matmul
+
+    def recording(a: np.ndarray, b: np.ndarray, **kwargs: Any) -> np.ndarray:
+        called.append((a.shape, b.shape))
+        return matmul(a, b, **kwargs)
+
+    monkeypatch.setattr(np, "matmul", recording)
+    step()
+    monkeypatch.undo()
+    shapes = learner.layout.layers
+    listed = [(a.shape, b.shape) for a, b, _ in learner_products(shapes, 3, 8)]
+    assert called == listed  # the same products, in the same order
+    out = [o.shape for a, b, o in learner_products(shapes, 3, 8) if o is not None]
+    assert out == [(3, 64, 4), (3, 1, 4), (3, 64, 64), (3, 1, 64), (3, 79, 64), (3, 1, 64)]  # dL/dW, dL/db

@@ -32,6 +32,7 @@ SECTIONS = (
     "## 6. Replay memory footprint",
     "## 7. Cost of each DQN extension per learning step",
     "## 8. Periodic checkpoints",
+    "## 9. The learning step's matrix products alone",
 )
 
 

@@ -12,6 +12,7 @@ from experiments.bench import (
     footprint,
     logcost,
     machine,
+    products,
     profiling,
     throughput,
 )
@@ -47,6 +48,7 @@ SECTION_LINES = (
     footprint.lines,
     extensions.lines,
     checkpoints.lines,
+    products.lines,
 )
 
 

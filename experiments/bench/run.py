@@ -15,7 +15,8 @@ module here:
 6. the replay memory footprint (``footprint.py``);
 7. the cost of each DQN extension per learning step, and the hand learner against autograd (``extensions.py``,
    on the loop's learning step outside the loop: ``learnstep.py``);
-8. what the periodic checkpoint costs (``checkpoints.py``).
+8. what the periodic checkpoint costs (``checkpoints.py``);
+9. the learning step's matrix products alone, numpy's and torch.bmm's (``products.py``).
 
 Every run is a fresh process (or, in-process, a fresh ``Training``) in a temporary directory, deleted after.
 ``--quick`` is a smoke mode (tiny budgets, one repeat) for tests; its numbers mean nothing.
@@ -40,6 +41,7 @@ from experiments.bench.extensions import extension_costs
 from experiments.bench.footprint import replay_footprint
 from experiments.bench.logcost import log_point_cost, logging_ab
 from experiments.bench.machine import loadavg, machine
+from experiments.bench.products import products_alone
 from experiments.bench.profiling import profile
 from experiments.bench.report import report
 from experiments.bench.throughput import throughput
@@ -74,6 +76,7 @@ def measure(budget: Budget, quick: bool) -> dict[str, Any]:
         res["log_ab"] = logging_ab(budget, tmp)
         res["extensions"] = extension_costs(budget)
         res["checkpoints"] = checkpoint_cost(budget, tmp)
+        res["products"] = products_alone(budget)
     res["replay"] = replay_footprint(budget)
     res["load_end"] = loadavg()
     return res

@@ -1,0 +1,147 @@
+"""Section 9: the learning step's matrix products alone, as the hand learner calls them, and through torch.bmm.
+
+They are a floor under any learning step that keeps them: what the step spends beyond them (bias adds, ReLUs,
+the TD target, the loss, RMSprop, the replay sample, each a numpy or torch call) is what only fusing the step
+into compiled code could remove, and that would change the float rounding of every run. ``torch.bmm`` (another
+BLAS, other roundings) is timed on the same operands to show whether swapping the library would help.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import numpy as np
+
+from experiments.bench.ceiling import learning_step_flops
+from experiments.bench.common import Budget, fmt, log, table
+from experiments.bench.throughput import sb3_sps
+
+Product = tuple[np.ndarray, np.ndarray, np.ndarray | None]  # a, b and the output buffer (None: allocated)
+
+
+def learner_products(shapes: Sequence[tuple[int, int]], k: int, batch: int, seed: int = 0) -> list[Product]:
+    """The products of one learning step of K stacked dense networks, in the order and form network.py calls them.
+
+    Target_net's and Eval_net's forward passes (h_{l-1} W_l, each twice), then per layer from the head down:
+    dL/dW_l = h_{l-1}^T dz_l and dL/db_l = 1^T dz_l into the gradient buffers, and dz_l W_l^T for every layer
+    but the first. The operands are random of the real shapes (a product's time does not depend on its values).
+    """
+    rng = np.random.default_rng(seed)
+
+    def rand(*shape: int) -> np.ndarray:
+        return rng.random(shape, dtype=np.float32)
+
+    weights = [rand(k, fan_in, fan_out) for fan_in, fan_out in shapes]
+    inputs = [rand(k, batch, fan_in) for fan_in, _ in shapes]  # h_{l-1} of each layer
+    grads = [rand(k, batch, fan_out) for _, fan_out in shapes]  # dz_l of each layer
+    ones = np.ones((1, batch), dtype=np.float32)
+    products: list[Product] = [(h, w, None) for _ in range(2) for h, w in zip(inputs, weights, strict=True)]
+    for i in reversed(range(len(shapes))):
+        products.append((inputs[i].transpose(0, 2, 1), grads[i], np.empty_like(weights[i])))
+        products.append((ones, grads[i], np.empty((k, 1, shapes[i][1]), dtype=np.float32)))
+        if i:
+            products.append((grads[i], weights[i].transpose(0, 2, 1), None))
+    return products
+
+
+def _batched(x: Any, k: int) -> Any:
+    """``x`` with a batch axis of K (a 2-D 1^T broadcast over the agents, as np.matmul broadcasts it)."""
+    return x.expand(k, -1, -1) if x.dim() == 2 else x
+
+
+def _best_time(run: Callable[[], Any], calls: int, rounds: int = 5) -> float:
+    """Seconds per call of ``run``, the fastest of ``rounds`` rounds of ``calls`` calls."""
+    run()  # warm-up
+    best = float("inf")
+    for _ in range(rounds):
+        started = time.perf_counter()
+        for _ in range(calls):
+            run()
+        best = min(best, (time.perf_counter() - started) / calls)
+    return best
+
+
+def products_alone(budget: Budget) -> dict[str, Any]:
+    """The products of one learning step, numpy (as the learner) and torch.bmm, at K = 1 and the batched K."""
+    import torch
+
+    from dqn_patrol.config import compose_config
+    from dqn_patrol.dqn.network import layer_shapes
+    from dqn_patrol.run.loop import make_env
+
+    torch.set_num_threads(1)
+    cfg = compose_config([])
+    a, env = cfg.agent, make_env(cfg)
+    shapes = layer_shapes(env.obs_dim, a.hidden, env.n_actions, a.dueling)
+    out: dict[str, Any] = {"shapes": shapes, "batch_size": a.batch_size, "by_k": {}}
+    for k in (1, budget.batched_k):
+        products = learner_products(shapes, k, a.batch_size)
+        # The same operands (views, no copies) for torch.bmm, which wants a batch axis on both: 1^T gets K.
+        pairs = [(_batched(torch.from_numpy(x), k), torch.from_numpy(y)) for x, y, _ in products]
+
+        def numpy_step(products: list[Product] = products) -> None:
+            for x, y, o in products:
+                if o is None:
+                    np.matmul(x, y)
+                else:
+                    np.matmul(x, y, out=o)
+
+        def torch_step(pairs: list[tuple[torch.Tensor, torch.Tensor]] = pairs) -> None:
+            for x, y in pairs:
+                torch.bmm(x, y)
+
+        calls = 400 if k == 1 else 20
+        res = {
+            "calls": len(products),
+            "flops": k * learning_step_flops(shapes, a.batch_size),
+            "numpy_s": _best_time(numpy_step, calls),
+            "torch_bmm_s": _best_time(torch_step, calls),
+        }
+        log(f"products K={k}: numpy {res['numpy_s'] * 1e6:.0f} µs, torch.bmm {res['torch_bmm_s'] * 1e6:.0f} µs")
+        out["by_k"][k] = res
+    return out
+
+
+def lines(res: dict[str, Any]) -> list[str]:
+    pr = res["products"]
+    ceilings = {1: res["ceiling_single"], res["ceiling"]["k"]: res["ceiling"]}
+    rows = []
+    for k, p in pr["by_k"].items():
+        step = ceilings[k]["learn_s"] if k in ceilings else float("nan")
+        rows.append(
+            [
+                str(k),
+                str(p["calls"]),
+                fmt(p["numpy_s"] * 1e6),
+                f"{p['flops'] / p['numpy_s'] / 1e9:.0f}",
+                fmt(p["torch_bmm_s"] * 1e6),
+                fmt(step * 1e6),
+                f"{p['numpy_s'] / step:.0%}",
+            ]
+        )
+    one, c1 = pr["by_k"][1], res["ceiling_single"]
+    floor_sps = 1 / (one["numpy_s"] / c1["learn_every"] + c1["act_s"])
+    sb3 = sb3_sps(res)
+    vs = f", {floor_sps / sb3:.1f}x SB3" if sb3 else ""
+    return [
+        "",
+        "## 9. The learning step's matrix products alone",
+        "",
+        "The products of one sample + learning step, as the hand learner calls them (np.matmul, numpy's BLAS: "
+        "two forward passes, dL/dW, dL/db and dL/dh), on operands of the real shapes, and the same products "
+        "through torch.bmm (another BLAS, other roundings); the fastest of 5 rounds. *GFLOP/s*: section 3's count of the products' FLOPs "
+        "(dL/db's sums left out) over the numpy time. *Step* is the whole sample + learning step of the "
+        "arithmetic ceilings (sections 1 and 3).",
+        "",
+        *table(
+            ["K", "products", "numpy µs", "GFLOP/s", "torch.bmm µs", "step µs", "products / step"],
+            rows,
+        ),
+        "",
+        f"If one agent's step were its products alone, with acting as now ({c1['act_s'] * 1e6:.1f} µs), its "
+        f"arithmetic would allow at most {fmt(floor_sps)} env steps/s{vs}: the most that fusing everything else "
+        "into the products could give, with the env and the loop costing nothing.",
+        "",
+    ]
