@@ -79,9 +79,9 @@ def test_quick_bench_splits_the_loop_and_the_learning_step(quick_report: tuple[s
     products = raw["products"]["by_k"]  # section 9: the products alone, at K = 1 and the batched K
     assert set(products) == {"1", "4"}
     for p in products.values():
-        assert p["calls"] == 14 and p["numpy_s"] > 0 and p["torch_bmm_s"] > 0  # 3 layers: 6 forward, 8 backward
+        assert 0 < p["numpy_s"] < p["step_s"] and p["torch_bmm_s"] > 0  # the step makes these products and more
     assert products["4"]["flops"] == 4 * products["1"]["flops"]
-    assert "If one agent's step were its products alone" in text
+    assert "If one agent's step took only its products" in text
 
 
 @pytest.mark.slow
@@ -196,18 +196,19 @@ def test_learner_products_are_the_products_the_learner_calls(monkeypatch: pytest
     assert isinstance(learner, HandLearner)
     step = LearningStep(cfg, memory, learner)
     step()  # the first step copies Target_net: a later one is the common case
-    called: list[tuple[tuple[int, ...], tuple[int, ...]]] = []
+    called: list[tuple[tuple[int, ...], tuple[int, ...], bool, bool]] = []
     matmul = np.matmul
 
     def recording(a: np.ndarray, b: np.ndarray, **kwargs: Any) -> np.ndarray:
-        called.append((a.shape, b.shape))
+        # the shapes, whether b is read as a (transposed) view, whether the product writes into a buffer
+        called.append((a.shape, b.shape, b.flags.c_contiguous, "out" in kwargs))
         return matmul(a, b, **kwargs)
 
     monkeypatch.setattr(np, "matmul", recording)
     step()
     monkeypatch.undo()
     shapes = learner.layout.layers
-    listed = [(a.shape, b.shape) for a, b, _ in learner_products(shapes, 3, 8)]
-    assert called == listed  # the same products, in the same order
-    out = [o.shape for a, b, o in learner_products(shapes, 3, 8) if o is not None]
-    assert out == [(3, 64, 4), (3, 1, 4), (3, 64, 64), (3, 1, 64), (3, 79, 64), (3, 1, 64)]  # dL/dW, dL/db
+    listed = [(a.shape, b.shape, b.flags.c_contiguous, o is not None) for a, b, o in learner_products(shapes, 3, 8)]
+    assert called == listed  # the same products, in the same order and form
+    assert len(listed) == 14 and sum(not b for *_, b in listed[:6]) == 6  # 6 forward products, none into a buffer
+    assert [b_contiguous for _, _, b_contiguous, _ in listed].count(False) == 2  # dz W^T on W's transposed view

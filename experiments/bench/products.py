@@ -51,35 +51,32 @@ def _batched(x: Any, k: int) -> Any:
     return x.expand(k, -1, -1) if x.dim() == 2 else x
 
 
-def _best_time(run: Callable[[], Any], calls: int, rounds: int = 5) -> float:
-    """Seconds per call of ``run``, the fastest of ``rounds`` rounds of ``calls`` calls."""
-    run()  # warm-up
-    best = float("inf")
-    for _ in range(rounds):
-        started = time.perf_counter()
-        for _ in range(calls):
-            run()
-        best = min(best, (time.perf_counter() - started) / calls)
-    return best
-
-
-def products_alone(budget: Budget) -> dict[str, Any]:
-    """The products of one learning step, numpy (as the learner) and torch.bmm, at K = 1 and the batched K."""
+def products_alone(budget: Budget, rounds: int = 5) -> dict[str, Any]:
+    """The products of one learning step, numpy (as the learner) and torch.bmm, and the whole sample + learning
+    step, at K = 1 and the batched K: the three alternate within each of ``rounds`` rounds, so that a phase of
+    the machine moves all three; the fastest round of each."""
     import torch
 
     from dqn_patrol.config import compose_config
+    from dqn_patrol.dqn.learner import flush_denormals
     from dqn_patrol.dqn.network import layer_shapes
     from dqn_patrol.run.loop import make_env
+    from experiments.bench.learnstep import LearningStep, build_learner, fill, new_memory
 
     torch.set_num_threads(1)
     cfg = compose_config([])
     a, env = cfg.agent, make_env(cfg)
+    if a.dueling:
+        raise ValueError("section 9 lists the products of a dense head only (agent.dueling=false)")
     shapes = layer_shapes(env.obs_dim, a.hidden, env.n_actions, a.dueling)
-    out: dict[str, Any] = {"shapes": shapes, "batch_size": a.batch_size, "by_k": {}}
+    out: dict[str, Any] = {"shapes": shapes, "batch_size": a.batch_size, "rounds": rounds, "by_k": {}}
     for k in (1, budget.batched_k):
         products = learner_products(shapes, k, a.batch_size)
         # The same operands (views, no copies) for torch.bmm, which wants a batch axis on both: 1^T gets K.
         pairs = [(_batched(torch.from_numpy(x), k), torch.from_numpy(y)) for x, y, _ in products]
+        replay = new_memory(cfg, k)
+        fill([replay], cfg, k, min(a.memory_size, budget.batched_steps))
+        step = LearningStep(cfg, replay, build_learner(cfg, k))
 
         def numpy_step(products: list[Product] = products) -> None:
             for x, y, o in products:
@@ -92,35 +89,41 @@ def products_alone(budget: Budget) -> dict[str, Any]:
             for x, y in pairs:
                 torch.bmm(x, y)
 
+        arms: dict[str, Callable[[], Any]] = {"numpy_s": numpy_step, "torch_bmm_s": torch_step, "step_s": step}
         calls = 400 if k == 1 else 20
-        res = {
-            "calls": len(products),
-            "flops": k * learning_step_flops(shapes, a.batch_size),
-            "numpy_s": _best_time(numpy_step, calls),
-            "torch_bmm_s": _best_time(torch_step, calls),
-        }
-        log(f"products K={k}: numpy {res['numpy_s'] * 1e6:.0f} µs, torch.bmm {res['torch_bmm_s'] * 1e6:.0f} µs")
+        best = dict.fromkeys(arms, float("inf"))
+        with flush_denormals():  # as the loop runs the learning step
+            for arm in arms.values():
+                arm()  # warm-up
+            for _ in range(rounds):
+                for name, arm in arms.items():
+                    started = time.perf_counter()
+                    for _ in range(calls):
+                        arm()
+                    best[name] = min(best[name], (time.perf_counter() - started) / calls)
+        res = {"calls": len(products), "flops": k * learning_step_flops(shapes, a.batch_size), **best}
+        log(
+            f"products K={k}: numpy {res['numpy_s'] * 1e6:.0f} µs, torch.bmm {res['torch_bmm_s'] * 1e6:.0f} µs, "
+            f"the whole step {res['step_s'] * 1e6:.0f} µs"
+        )
         out["by_k"][k] = res
     return out
 
 
 def lines(res: dict[str, Any]) -> list[str]:
     pr = res["products"]
-    ceilings = {1: res["ceiling_single"], res["ceiling"]["k"]: res["ceiling"]}
-    rows = []
-    for k, p in pr["by_k"].items():
-        step = ceilings[k]["learn_s"] if k in ceilings else float("nan")
-        rows.append(
-            [
-                str(k),
-                str(p["calls"]),
-                fmt(p["numpy_s"] * 1e6),
-                f"{p['flops'] / p['numpy_s'] / 1e9:.0f}",
-                fmt(p["torch_bmm_s"] * 1e6),
-                fmt(step * 1e6),
-                f"{p['numpy_s'] / step:.0%}",
-            ]
-        )
+    rows = [
+        [
+            str(k),
+            str(p["calls"]),
+            fmt(p["numpy_s"] * 1e6),
+            f"{p['flops'] / p['numpy_s'] / 1e9:.0f}",
+            fmt(p["torch_bmm_s"] * 1e6),
+            fmt(p["step_s"] * 1e6),
+            f"{p['numpy_s'] / p['step_s']:.0%}",
+        ]
+        for k, p in pr["by_k"].items()
+    ]
     one, c1 = pr["by_k"][1], res["ceiling_single"]
     floor_sps = 1 / (one["numpy_s"] / c1["learn_every"] + c1["act_s"])
     sb3 = sb3_sps(res)
@@ -130,18 +133,19 @@ def lines(res: dict[str, Any]) -> list[str]:
         "## 9. The learning step's matrix products alone",
         "",
         "The products of one sample + learning step, as the hand learner calls them (np.matmul, numpy's BLAS: "
-        "two forward passes, dL/dW, dL/db and dL/dh), on operands of the real shapes, and the same products "
-        "through torch.bmm (another BLAS, other roundings); the fastest of 5 rounds. *GFLOP/s*: section 3's count of the products' FLOPs "
-        "(dL/db's sums left out) over the numpy time. *Step* is the whole sample + learning step of the "
-        "arithmetic ceilings (sections 1 and 3).",
+        "two forward passes, dL/dW, dL/db and dL/dh), on operands of the real shapes, the same operands through "
+        "torch.bmm (another BLAS, other roundings), and the whole sample + learning step (*step*, as in sections "
+        f"1 and 3), alternating in {pr['rounds']} rounds; the fastest round of each. The operands are the same "
+        "at every call, so they stay in the caches. *GFLOP/s*: section 3's count of the products' FLOPs (dL/db's "
+        "sums left out) over the numpy time.",
         "",
         *table(
             ["K", "products", "numpy µs", "GFLOP/s", "torch.bmm µs", "step µs", "products / step"],
             rows,
         ),
         "",
-        f"If one agent's step were its products alone, with acting as now ({c1['act_s'] * 1e6:.1f} µs), its "
-        f"arithmetic would allow at most {fmt(floor_sps)} env steps/s{vs}: the most that fusing everything else "
-        "into the products could give, with the env and the loop costing nothing.",
+        f"If one agent's step took only its products at their numpy cost, with acting as in section 1 "
+        f"({c1['act_s'] * 1e6:.1f} µs), its arithmetic would allow {fmt(floor_sps)} env steps/s{vs}, with the env "
+        "and the loop costing nothing. Products computed nearer this core's peak (section 3) would allow more.",
         "",
     ]
