@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 
 from experiments.bench.ceiling import learning_step_flops
-from experiments.bench.common import Budget, fmt, log, table
+from experiments.bench.common import Budget, fmt, log, median, table
 from experiments.bench.throughput import sb3_sps
 
 Product = tuple[np.ndarray, np.ndarray, np.ndarray | None]  # a, b and the output buffer (None: allocated)
@@ -53,8 +53,8 @@ def _batched(x: Any, k: int) -> Any:
 
 def products_alone(budget: Budget, rounds: int = 5) -> dict[str, Any]:
     """The products of one learning step, numpy (as the learner) and torch.bmm, and the whole sample + learning
-    step, at K = 1 and the batched K: the three alternate within each of ``rounds`` rounds, so that a phase of
-    the machine moves all three; the fastest round of each."""
+    step, at K = 1 and the batched K: the three alternate within each of ``rounds`` rounds (the order rotating),
+    so that a phase of the machine moves all three; the fastest round of each, and the median per-round share."""
     import torch
 
     from dqn_patrol.config import compose_config
@@ -89,23 +89,40 @@ def products_alone(budget: Budget, rounds: int = 5) -> dict[str, Any]:
             for x, y in pairs:
                 torch.bmm(x, y)
 
-        arms: dict[str, Callable[[], Any]] = {"numpy_s": numpy_step, "torch_bmm_s": torch_step, "step_s": step}
+        def whole_step(step: LearningStep = step) -> float:
+            return sum(step())  # the sample, learning step and priority update, as the ceilings add them
+
+        arms: dict[str, Callable[[], float | None]] = {
+            "numpy_s": numpy_step,
+            "torch_bmm_s": torch_step,
+            "step_s": whole_step,
+        }
         calls = 400 if k == 1 else 20
-        best = dict.fromkeys(arms, float("inf"))
+        per_round: dict[str, list[float]] = {name: [] for name in arms}
         with flush_denormals():  # as the loop runs the learning step
             for arm in arms.values():
                 arm()  # warm-up
-            for _ in range(rounds):
-                for name, arm in arms.items():
-                    started = time.perf_counter()
+            names = list(arms)
+            for r in range(rounds):
+                for name in names[r % 3 :] + names[: r % 3]:  # the order rotates from round to round
+                    started, inside = time.perf_counter(), 0.0
                     for _ in range(calls):
-                        arm()
-                    best[name] = min(best[name], (time.perf_counter() - started) / calls)
-        res = {"calls": len(products), "flops": k * learning_step_flops(shapes, a.batch_size), **best}
+                        inside += arms[name]() or 0.0
+                    elapsed = inside if name == "step_s" else time.perf_counter() - started
+                    per_round[name].append(elapsed / calls)
+        best = {name: min(times) for name, times in per_round.items()}
+        share = median([x / y for x, y in zip(per_round["numpy_s"], per_round["step_s"], strict=True)])
         log(
-            f"products K={k}: numpy {res['numpy_s'] * 1e6:.0f} µs, torch.bmm {res['torch_bmm_s'] * 1e6:.0f} µs, "
-            f"the whole step {res['step_s'] * 1e6:.0f} µs"
+            f"products K={k}: numpy {best['numpy_s'] * 1e6:.0f} µs, torch.bmm {best['torch_bmm_s'] * 1e6:.0f} µs, "
+            f"the whole step {best['step_s'] * 1e6:.0f} µs"
         )
+        res: dict[str, Any] = {
+            "calls": len(products),
+            "flops": k * learning_step_flops(shapes, a.batch_size),
+            **best,
+            "share": share,  # products / step: the median of the rounds' ratios
+            "rounds_s": per_round,
+        }
         out["by_k"][k] = res
     return out
 
@@ -120,7 +137,7 @@ def lines(res: dict[str, Any]) -> list[str]:
             f"{p['flops'] / p['numpy_s'] / 1e9:.0f}",
             fmt(p["torch_bmm_s"] * 1e6),
             fmt(p["step_s"] * 1e6),
-            f"{p['numpy_s'] / p['step_s']:.0%}",
+            f"{p['share']:.0%}",
         ]
         for k, p in pr["by_k"].items()
     ]
@@ -134,10 +151,11 @@ def lines(res: dict[str, Any]) -> list[str]:
         "",
         "The products of one sample + learning step, as the hand learner calls them (np.matmul, numpy's BLAS: "
         "two forward passes, dL/dW, dL/db and dL/dh), on operands of the real shapes, the same operands through "
-        "torch.bmm (another BLAS, other roundings), and the whole sample + learning step (*step*, as in sections "
-        f"1 and 3), alternating in {pr['rounds']} rounds; the fastest round of each. The operands are the same "
-        "at every call, so they stay in the caches. *GFLOP/s*: section 3's count of the products' FLOPs (dL/db's "
-        "sums left out) over the numpy time.",
+        "torch.bmm (another BLAS, other roundings), and the whole sample + learning step (*step*, timed as the "
+        f"ceilings of sections 1 and 3 time it), in {pr['rounds']} rounds in rotating order; the fastest round of "
+        "each, and *products / step* the median of the rounds' ratios. The operands are the same at every call, "
+        "so they stay in the caches. *GFLOP/s*: section 3's count of the products' FLOPs (dL/db's sums left out) "
+        "over the numpy time.",
         "",
         *table(
             ["K", "products", "numpy µs", "GFLOP/s", "torch.bmm µs", "step µs", "products / step"],
