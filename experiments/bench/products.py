@@ -1,9 +1,9 @@
 """Section 9: the learning step's matrix products alone, as the hand learner calls them, and through torch.bmm.
 
-They are a floor under any learning step that keeps them: what the step spends beyond them (bias adds, ReLUs,
-the TD target, the loss, RMSprop, the replay sample, each a numpy or torch call) is what only fusing the step
-into compiled code could remove, and that would change the float rounding of every run. ``torch.bmm`` (another
-BLAS, other roundings) is timed on the same operands to show whether swapping the library would help.
+They are a floor under any learning step that calls them as the learner does: what the step spends beyond them
+(bias adds, ReLUs, the TD target, the loss, RMSprop, the replay sample, each a numpy or torch call) is what fewer,
+fused calls could save. ``torch.bmm`` (another BLAS, other roundings) is timed on the same operands to show
+whether swapping the library would help.
 """
 
 from __future__ import annotations
@@ -104,7 +104,7 @@ def products_alone(budget: Budget, rounds: int = 5) -> dict[str, Any]:
                 arm()  # warm-up
             names = list(arms)
             for r in range(rounds):
-                for name in names[r % 3 :] + names[: r % 3]:  # the order rotates from round to round
+                for name in names[r % len(names) :] + names[: r % len(names)]:  # the order rotates by round
                     started, inside = time.perf_counter(), 0.0
                     for _ in range(calls):
                         inside += arms[name]() or 0.0
