@@ -186,15 +186,13 @@ def test_goal_verdict() -> None:
 def test_learner_products_are_the_products_the_learner_calls(monkeypatch: pytest.MonkeyPatch) -> None:
     from dqn_patrol.config import compose_config
     from dqn_patrol.dqn.learner import HandLearner
-    from experiments.bench.learnstep import LearningStep, build_learner, fill, new_memory
+    from experiments.bench.learnstep import filled_step
     from experiments.bench.products import learner_products
 
     cfg = compose_config(["agent.memory_size=64", "agent.batch_size=8"])
-    memory = new_memory(cfg, 3)
-    fill([memory], cfg, 3, 40)
-    learner = build_learner(cfg, 3)
+    step, _ = filled_step(cfg, 3, 40)
+    learner = step.learner
     assert isinstance(learner, HandLearner)
-    step = LearningStep(cfg, memory, learner)
     step()  # the first step copies Target_net: a later one is the common case
     called: list[tuple[tuple[int, ...], tuple[int, ...], bool, bool]] = []
     matmul = np.matmul

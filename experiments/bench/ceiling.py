@@ -86,17 +86,14 @@ def arithmetic_ceiling(budget: Budget, k: int | None = None) -> dict[str, Any]:
     from dqn_patrol.dqn.learner import flush_denormals
     from dqn_patrol.dqn.network import layer_shapes
     from dqn_patrol.run.loop import make_env
-    from experiments.bench.learnstep import LearningStep, build_learner, fill, new_memory
+    from experiments.bench.learnstep import filled_step
 
     torch.set_num_threads(1)  # as the loop runs (the optimizer's in-place ops are torch's)
     cfg = compose_config([])
     k, a = k or budget.batched_k, cfg.agent
     env = make_env(cfg)
     shapes = layer_shapes(env.obs_dim, a.hidden, env.n_actions, a.dueling)
-    replay = new_memory(cfg, k)
-    obs = fill([replay], cfg, k, min(a.memory_size, budget.batched_steps))
-    learner = build_learner(cfg, k)
-    step = LearningStep(cfg, replay, learner)
+    step, obs = filled_step(cfg, k, budget.batched_steps)
     calls = max(20, budget.batched_steps // a.learn_every // 20)
     calls *= 20 if k == 1 else 1  # the far cheaper K = 1 step: more calls for the same precision
     rounds: list[dict[str, float]] = []  # per round: seconds per call of the sample, the learning step, acting
@@ -109,7 +106,7 @@ def arithmetic_ceiling(budget: Budget, k: int | None = None) -> dict[str, Any]:
                 r[CEILING_LEARN] += learn_s
             started = time.perf_counter()
             for _ in range(calls):
-                learner.greedy(obs)
+                step.learner.greedy(obs)
             r["act"] = time.perf_counter() - started
             rounds.append({key: total / calls for key, total in r.items()})
     best = min(rounds, key=lambda r: r[CEILING_SAMPLE] + r[CEILING_LEARN])  # a bound should be generous

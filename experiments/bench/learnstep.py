@@ -86,3 +86,11 @@ class LearningStep:
         t3 = clock()
         self.last_loss = float(result.losses.max())
         return t1 - t0, t2 - t1, t3 - t2
+
+
+def filled_step(cfg: Config, k: int, transitions: int) -> tuple[LearningStep, np.ndarray]:
+    """The loop's learning step for K agents on a memory of ``transitions`` real transitions (at most its
+    capacity), and the envs' last observations (to act on)."""
+    replay = new_memory(cfg, k)
+    obs = fill([replay], cfg, k, min(cfg.agent.memory_size, transitions))
+    return LearningStep(cfg, replay, build_learner(cfg, k)), obs

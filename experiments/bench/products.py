@@ -61,7 +61,7 @@ def products_alone(budget: Budget, rounds: int = 5) -> dict[str, Any]:
     from dqn_patrol.dqn.learner import flush_denormals
     from dqn_patrol.dqn.network import layer_shapes
     from dqn_patrol.run.loop import make_env
-    from experiments.bench.learnstep import LearningStep, build_learner, fill, new_memory
+    from experiments.bench.learnstep import LearningStep, filled_step
 
     torch.set_num_threads(1)
     cfg = compose_config([])
@@ -74,9 +74,7 @@ def products_alone(budget: Budget, rounds: int = 5) -> dict[str, Any]:
         products = learner_products(shapes, k, a.batch_size)
         # The same operands (views, no copies) for torch.bmm, which wants a batch axis on both: 1^T gets K.
         pairs = [(_batched(torch.from_numpy(x), k), torch.from_numpy(y)) for x, y, _ in products]
-        replay = new_memory(cfg, k)
-        fill([replay], cfg, k, min(a.memory_size, budget.batched_steps))
-        step = LearningStep(cfg, replay, build_learner(cfg, k))
+        step, _ = filled_step(cfg, k, budget.batched_steps)
 
         def numpy_step(products: list[Product] = products) -> None:
             for x, y, o in products:
