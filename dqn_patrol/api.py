@@ -20,6 +20,7 @@ from dqn_patrol.config import (
     compose_run,
     describe_config_error,
     describe_mu,
+    is_patrol,
     validate,
 )
 
@@ -53,9 +54,12 @@ def start_line(cfg: Config, run_dir: Path) -> str:
     k = cfg.train.num_seeds
     seeds = f"seed {cfg.seed}" if k == 1 else f"seeds {cfg.seed}..{cfg.seed + k - 1} in lockstep"
     algo = "" if cfg.algo == "dqn" else f", algo {cfg.algo}"
-    from dqn_patrol.run.loop import make_env
+    from dqn_patrol.run.loop import make_env, make_patrol_env
 
-    env = make_env(cfg)
+    if not is_patrol(cfg):
+        gym = make_env(cfg)
+        return f"{cfg.env.id}{algo}, {seeds}; run dir {run_dir}\n{path_line(cfg, gym.obs_dim, gym.n_actions)}"
+    env = make_patrol_env(cfg)
     return (
         f"{cfg.variant.name}: {describe_mu(cfg)}{algo}, {seeds}, {cfg.env.map} with "
         f"{plural(env.num_segments, 'segment')}; run dir {run_dir}\n{path_line(cfg, env.obs_dim, env.n_actions)}"
@@ -79,15 +83,17 @@ def loiter_threshold(cfg: Config) -> tuple[float, float]:
     import numpy as np
 
     from dqn_patrol.env.reward import loiter_threshold as threshold
-    from dqn_patrol.run.loop import make_env
+    from dqn_patrol.run.loop import make_patrol_env
 
-    k = float(np.median(np.diff([0, *make_env(cfg).route.targets])))
+    k = float(np.median(np.diff([0, *make_patrol_env(cfg).route.targets])))
     return threshold(cfg.agent.gamma, k), k
 
 
 def budget_note(cfg: Config) -> str | None:
     """A word before a run that is expected to use its whole budget: a bonus large enough to make loitering pay."""
     t, v = cfg.train, cfg.variant
+    if not is_patrol(cfg):
+        return None
     if v.mu_switch_step is not None or cfg.reward.shaping != "none" or not t.stop_on_loop or v.mu <= 0:
         return None
     threshold, k = loiter_threshold(cfg)
@@ -105,6 +111,15 @@ def budget_note(cfg: Config) -> str | None:
 
 
 def end_line(cfg: Config, metrics: dict[str, Any]) -> str:
+    if "env_id" in metrics:
+        best = metrics["best_score"]
+        at = f" (best {best:.4g}, weights of env step {metrics['best_eval_env_step']})" if best is not None else ""
+        return (
+            f"{metrics['env_id']}{'' if cfg.algo == 'dqn' else f' ({cfg.algo})'} seed {metrics['seed']}: "
+            f"final greedy score {metrics['final_score']:.4g} over {metrics['score_episodes']} episodes{at}; "
+            f"{metrics['total_training_steps']} learning steps, {metrics['env_steps']} env steps, "
+            f"{metrics['operation_time_s']:.1f} s, final loss {_loss(metrics['final_loss'])}"
+        )
     done = "completed" if metrics["greedy_loop_completed"] else "did NOT complete"
     return (
         f"{metrics['variant']}{'' if cfg.algo == 'dqn' else f' ({cfg.algo})'} seed {metrics['seed']}: "

@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from dqn_patrol import ENV_ID
 from dqn_patrol.dqn.losses import LOSSES
 from dqn_patrol.dqn.optim import OPTIMIZERS
 from dqn_patrol.env.checks import SettingError, check_env_settings, check_gamma, check_mu
@@ -51,6 +52,9 @@ class VariantConfig:
 
 @dataclass
 class EnvConfig:
+    id: str = ENV_ID
+    """The task: the paper's patrol env (its settings are the keys below), or any registered Gymnasium env with a
+    Box observation and Discrete actions (CartPole-v1, ...; the keys below and the bonus mu are then unused)."""
     map: str = "ring30"
     """ring30 (Figure 5), corridor30 (Figure 6) or the path of an ASCII map file."""
     observation: str = "ptz"
@@ -186,6 +190,17 @@ class TrainConfig:
     """Environment steps between resumable checkpoints; null = none by env steps."""
     checkpoint_every_s: float | None = 60.0
     """Wall seconds between resumable checkpoints (SIGINT and SIGTERM save too); null = none by time."""
+    eval_period: int | None = None
+    """Environment steps between greedy evaluations logged to TensorBoard (eval/); null = none. On the patrol
+    env one greedy patrol, else ``eval_episodes`` greedy episodes (each from a fixed reset seed)."""
+    eval_episodes: int = 10
+    """Greedy episodes of each periodic evaluation (not the patrol env: its greedy patrol is deterministic)."""
+    score_episodes: int = 100
+    """Greedy episodes that score the final (and best) weights of a run on a Gymnasium env (RL Zoo's evaluation);
+    other start states than the periodic evaluations', so that the best weights are not scored where chosen."""
+    keep_best: bool = False
+    """Keep the weights of the best periodic evaluation beside the final ones (in checkpoint.pt); metrics.json
+    scores both, each with its env step. Needs train.eval_period."""
     progress: bool = True
     """Show a progress bar."""
     num_seeds: int = 1
@@ -219,9 +234,17 @@ def constant_variant(mu: float) -> VariantConfig:
     return VariantConfig(name=CONSTANT_VARIANTS.get(mu, f"mu{mu!r}"), mu=mu, mu_switch_step=None)
 
 
-def run_name(variant: str, mu: float | None) -> str:
-    """The name a run is filed under (its run dir's first part): the variant's, or the constant mu's."""
+def run_name(variant: str, mu: float | None, env_id: str = ENV_ID) -> str:
+    """The name a run is filed under (its run dir's first part): the variant's, or the constant mu's; on another
+    env than the patrol env, the env's id (one dir level)."""
+    if env_id != ENV_ID:
+        return env_id.replace("/", "_")
     return variant if mu is None else constant_variant(float(mu)).name
+
+
+def is_patrol(cfg: Config) -> bool:
+    """Whether ``cfg`` trains on the paper's patrol env (else on the Gymnasium env ``env.id``)."""
+    return cfg.env.id == ENV_ID
 
 
 def settle(cfg: Config) -> Config:
@@ -230,6 +253,10 @@ def settle(cfg: Config) -> Config:
     After it, ``cfg.variant`` alone says what mu does, so ``mu=0.5`` and ``variant=mu05`` are the same config (and
     the same run dir, continued by either command).
     """
+    if not is_patrol(cfg):
+        # eq. (7)'s bonus is the patrol env's: another env runs with none, whatever variant was composed (a mu
+        # given for it is named by validate)
+        return cfg if cfg.mu not in (None, 0) else dataclasses.replace(cfg, mu=None, variant=constant_variant(0.0))
     if cfg.mu is None or not _finite(cfg.mu) or not 0.0 <= cfg.mu <= 1.0:
         return cfg  # the variant's mu and schedule; a bad mu is named by validate
     return dataclasses.replace(cfg, mu=None, variant=constant_variant(float(cfg.mu)))
@@ -307,6 +334,7 @@ def validate(cfg: Config) -> None:
     constant = v.mu_switch_step is None and _finite(v.mu) and name == constant_variant(float(v.mu)).name
     _check(name in VARIANTS or constant, "variant", name, f"allowed {', '.join(VARIANTS)}")
     if mu is not None:
+        _check(is_patrol(cfg) or mu == 0, "mu", mu, f"the patrol env's bonus (eq. 7): env.id={cfg.env.id} has none")
         _env_check(check_mu, mu)
     _env_check(check_mu, cfg.variant.mu, key="variant.mu")
     sw = cfg.variant.mu_switch_step
@@ -316,7 +344,14 @@ def validate(cfg: Config) -> None:
         import torch
 
         _check(torch.cuda.is_available(), "device", cfg.device, "CUDA is not available here; use device=cpu")
-    _env_check(check_env_settings, **env_settings(cfg))
+    if is_patrol(cfg):
+        _env_check(check_env_settings, **env_settings(cfg))
+        episode_cap = cfg.env.max_episode_steps
+    else:
+        from dqn_patrol.env.gym_rows import check_gym
+
+        _env_check(check_gym, cfg.env.id)
+        episode_cap = cfg.agent.memory_size
     a = cfg.agent
     _check(_finite(a.lr) and 0 < a.lr <= FLOAT32_MAX, "agent.lr", a.lr, "must be a positive number (float32)")
     _env_check(check_gamma, a.gamma)
@@ -353,8 +388,9 @@ def validate(cfg: Config) -> None:
     _check(a.loss in LOSSES, "agent.loss", a.loss, f"allowed {', '.join(LOSSES)}")
     hd = a.huber_delta
     _check(_finite(hd) and 0 < hd <= FLOAT32_MAX, "agent.huber_delta", hd, "must be > 0 (float32)")
-    n_max = min(cfg.env.max_episode_steps, a.memory_size)  # no return is longer than an episode or the memory
-    _check(1 <= a.n_step <= n_max, "agent.n_step", a.n_step, f"must be in 1..{n_max} (env.max_episode_steps)")
+    n_max = min(episode_cap, a.memory_size)  # no return is longer than an episode or the memory
+    limit = "env.max_episode_steps" if is_patrol(cfg) else "agent.memory_size"
+    _check(1 <= a.n_step <= n_max, "agent.n_step", a.n_step, f"must be in 1..{n_max} ({limit})")
     _check(_finite(a.per_alpha) and a.per_alpha >= 0, "agent.per_alpha", a.per_alpha, "must be >= 0")
     _check(_finite(a.per_beta0) and 0 <= a.per_beta0 <= 1, "agent.per_beta0", a.per_beta0, "must be in [0, 1]")
     _check(a.per_beta_steps >= 1, "agent.per_beta_steps", a.per_beta_steps, "must be >= 1")
@@ -386,6 +422,11 @@ def validate(cfg: Config) -> None:
         gs = a.gradient_steps
         _check(getattr(t, key) >= gs, f"train.{key}", getattr(t, key), f"must be >= agent.gradient_steps={gs}")
     _check(t.num_seeds >= 1, "train.num_seeds", t.num_seeds, "must be >= 1")
+    ep = t.eval_period
+    _check(ep is None or ep >= 1, "train.eval_period", ep, "must be >= 1 (env steps) or null")
+    _check(t.eval_episodes >= 1, "train.eval_episodes", t.eval_episodes, "must be >= 1")
+    _check(t.score_episodes >= 1, "train.score_episodes", t.score_episodes, "must be >= 1")
+    _check(not t.keep_best or ep is not None, "train.keep_best", t.keep_best, "needs train.eval_period (env steps)")
     last = cfg.seed + t.num_seeds - 1
     _check(cfg.seed >= 0 and last < 2**32, "seed", cfg.seed, f"seeds seed..seed+num_seeds-1 must be in 0..{2**32 - 1}")
     ce = t.checkpoint_every

@@ -4,6 +4,10 @@ Loads Eval_net from a run's checkpoint and drives it from S through every segmen
 4.3): one greedy patrol by default, or ``--episodes N`` patrols with ``--epsilon`` random actions, reporting the
 completion rate and the mean return; draws ``route.png`` (obstacles black, cells blocked by the target-point
 function blue, targets yellow, the path red) and, with ``--gif``, ``patrol.gif``.
+
+A run on a Gymnasium env: ``--episodes N`` greedy episodes (the run's own scoring episodes: N = its
+``train.score_episodes`` gives its ``final_score``), their mean return with a 95% bootstrap interval;
+``--best`` the best evaluated weights (train.keep_best); ``--gif`` the first episode where the env renders.
 """
 
 from __future__ import annotations
@@ -19,9 +23,9 @@ from typing import Any
 import numpy as np
 from omegaconf import OmegaConf
 
-from dqn_patrol.config import Config, ConfigError
+from dqn_patrol.config import Config, ConfigError, is_patrol
 from dqn_patrol.dqn.learner import Learner
-from dqn_patrol.env import PatrolRingEnv
+from dqn_patrol.env.checks import SettingError
 from dqn_patrol.env.maps import MapError
 from dqn_patrol.patrol import greedy_patrol
 from dqn_patrol.render import draw_route
@@ -34,7 +38,7 @@ class Policy:
     the run's own greedy patrols compute it; ``env`` a fresh env of its run."""
 
     config: Config
-    env: PatrolRingEnv
+    env: Any  # PatrolRingEnv, or a Gymnasium env's GymSeedEnv
     learner: Learner  # one agent (K = 1)
 
     def __post_init__(self) -> None:
@@ -48,8 +52,9 @@ class Policy:
         return self.act(obs)
 
 
-def load_policy(path: str | Path, device: str = "cpu") -> Policy:
-    """The greedy policy of a finished run directory (or of a ``checkpoint.pt``)."""
+def load_policy(path: str | Path, device: str = "cpu", best: bool = False) -> Policy:
+    """The greedy policy of a finished run directory (or of a ``checkpoint.pt``); ``best``: its best evaluated
+    weights (train.keep_best) instead of the final ones."""
     from dqn_patrol.run.loop import make_env
     from dqn_patrol.run.resume import CHECKPOINT
 
@@ -68,7 +73,12 @@ def load_policy(path: str | Path, device: str = "cpu") -> Policy:
     env = make_env(cfg)
     learner = Learner(cfg.agent, env.obs_dim, env.n_actions, [cfg.seed], [np.random.default_rng(0)], device)
     try:
-        learner.load_agent_state(0, state["seeds"][str(cfg.seed)]["agent"])
+        seed_state = state["seeds"][str(cfg.seed)]
+        learner.load_agent_state(0, seed_state["agent"])
+        if best and seed_state.get("best") is None:
+            raise CheckpointError(f"{ckpt}: no best weights (train with train.eval_period=N train.keep_best=true)")
+        if best:
+            learner.set_weights(0, seed_state["best"])
     except (KeyError, RuntimeError, TypeError, ValueError) as err:  # e.g. a network of another shape
         raise CheckpointError(f"checkpoint {ckpt}: its network does not fit this config ({err})") from None
     return Policy(cfg, env, learner)
@@ -86,6 +96,7 @@ def evaluate(
     out: Path | None = None,
     gif: bool = False,
     device: str = "cpu",
+    best: bool = False,
 ) -> dict[str, Any]:
     """Patrol ``episodes`` times from S; the completion rate (with its exact 95% interval) and the mean return.
 
@@ -100,8 +111,12 @@ def evaluate(
     if not (0.0 <= epsilon <= 1.0):
         raise ConfigError(f"epsilon={epsilon}: must be in [0, 1] (the probability of a random action)")
     path = Path(path)
-    policy = load_policy(path, device)
+    policy = load_policy(path, device, best)
     cfg, env = policy.config, policy.env
+    if not is_patrol(cfg):
+        if epsilon:
+            raise ConfigError(f"epsilon={epsilon}: a Gymnasium env's run is evaluated greedily (epsilon 0)")
+        return _evaluate_gym(policy, episodes, out or (path if path.is_dir() else path.parent) / "episode.gif", gif)
     rng = np.random.default_rng(seed)
     # The first patrol is recorded for the GIF; with epsilon = 0 every patrol is that one (nothing is random).
     first = greedy_patrol(env, policy.act, record=gif, epsilon=epsilon, rng=rng)
@@ -136,6 +151,32 @@ def evaluate(
     }
 
 
+def _evaluate_gym(policy: Policy, episodes: int, gif_path: Path, gif: bool) -> dict[str, Any]:
+    """``episodes`` greedy episodes of a Gymnasium env's run, from its scoring episodes' reset seeds."""
+    from dqn_patrol.analysis.stats import bootstrap_mean
+    from dqn_patrol.env.gym_rows import EvalPool
+    from dqn_patrol.run.evaluation import SCORE_SEED
+
+    cfg = policy.config
+    returns = EvalPool(cfg.env.id).run(policy.learner.act(0), episodes, first=SCORE_SEED)
+    mean, ci = bootstrap_mean(returns.tolist())
+    summary: dict[str, Any] = {
+        "env_id": cfg.env.id,
+        "episodes": episodes,
+        "mean_return": mean,
+        "mean_return_ci95": [round(ci[0], 4), round(ci[1], 4)] if ci else None,
+        "std_return": float(returns.std()),
+        "min_return": float(returns.min()),
+        "max_return": float(returns.max()),
+    }
+    if gif:
+        from dqn_patrol.render import write_episode_gif
+
+        write_episode_gif(cfg.env.id, policy.learner.act(0), SCORE_SEED, gif_path)
+        summary["episode_gif"] = str(gif_path)
+    return summary
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(prog="python -m dqn_patrol.evaluate", description=__doc__.splitlines()[0])
     parser.add_argument("path", type=Path, help="a run directory or a checkpoint.pt")
@@ -145,10 +186,13 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--out", type=Path, default=None, help="where to write the route figure")
     parser.add_argument("--gif", action="store_true", help="also write patrol.gif, the patrol step by step")
     parser.add_argument("--device", default="cpu")
+    parser.add_argument("--best", action="store_true", help="the best evaluated weights (train.keep_best=true)")
     args = parser.parse_args(argv)
     try:
-        summary = evaluate(args.path, args.episodes, args.epsilon, args.seed, args.out, args.gif, args.device)
-    except (CheckpointError, ConfigError, MapError) as err:
+        summary = evaluate(
+            args.path, args.episodes, args.epsilon, args.seed, args.out, args.gif, args.device, args.best
+        )
+    except (CheckpointError, ConfigError, MapError, SettingError) as err:
         print(f"error: {err}", file=sys.stderr)
         sys.exit(2)
     print(json.dumps(summary, indent=2))

@@ -323,3 +323,44 @@ def _write_atomic(out: Path, suffix: str, write: Callable[[Path], None]) -> None
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
+
+
+def write_episode_gif(
+    env_id: str, act: Callable[[np.ndarray], np.ndarray], seed: int, out: Path, fps: int = 30
+) -> None:
+    """A GIF of one greedy episode of the Gymnasium env ``env_id`` from ``reset(seed=seed)``, drawn by the env's own
+    ``rgb_array`` rendering (classic control needs pygame); at most :data:`MAX_FRAMES` frames, evenly spaced."""
+    import gymnasium
+    from PIL import Image
+
+    from dqn_patrol.env.checks import SettingError
+    from dqn_patrol.env.gym_rows import flat, make_gym
+
+    env = make_gym(env_id, render_mode="rgb_array")
+    try:
+        obs, _ = env.reset(seed=seed)
+        frames = [env.render()]
+        done = False
+        while not done:
+            a = int(act(flat(obs)[None])[0])
+            obs, _, terminated, truncated, _ = env.step(int(env.action_space.start) + a)
+            frames.append(env.render())
+            done = terminated or truncated
+    except gymnasium.error.DependencyNotInstalled as err:
+        first = str(err).splitlines()[0] if str(err) else "a dependency is missing"
+        raise SettingError(f"--gif: {env_id} cannot render here: {first}") from None
+    finally:
+        env.close()
+    if frames[0] is None:
+        raise SettingError(f"--gif: {env_id} renders no rgb_array frames")
+    images = [
+        Image.fromarray(frames[i]).quantize(256, method=Image.Quantize.FASTOCTREE) for i in _frame_indices(len(frames))
+    ]
+    first_image, *rest = images
+    _write_atomic(
+        out,
+        ".gif",
+        lambda tmp: first_image.save(
+            tmp, format="GIF", save_all=True, append_images=rest, duration=1000 // fps, loop=0
+        ),
+    )

@@ -20,7 +20,7 @@ from typing import Any
 import hydra
 from omegaconf import DictConfig, OmegaConf
 
-from dqn_patrol.analysis.objective import NAME as OBJECTIVE
+from dqn_patrol.analysis.objective import name as objective_name
 from dqn_patrol.analysis.objective import objective
 from dqn_patrol.api import budget_note, end_line, start_line
 from dqn_patrol.config import (
@@ -88,7 +88,7 @@ def main(dcfg: DictConfig) -> float:
     where = run_dir if k == 1 else run_dir / f"seed{{{cfg.seed}..{cfg.seed + k - 1}}}"
     say(f"results in {where}: metrics.json, losses.npy, tb/ (make tensorboard LOGDIR={run_dir})")
     value = objective(runs)
-    log.info(f"objective {value:g}: {OBJECTIVE} over {k} seed{'s' if k > 1 else ''}")
+    log.info(f"objective {value:g}: {objective_name(runs)} over {k} seed{'s' if k > 1 else ''}")
     return value  # what hydra/sweeper=optuna minimises (Hydra's single-run mode ignores it)
 
 

@@ -16,6 +16,12 @@ import numpy as np
 from dqn_patrol.analysis.stats import iqm
 
 NAME = "IQM of learning steps to the first greedy loop (a seed that never completed one counts at its budget)"
+GYM_NAME = "minus the IQM of the final greedy score (a Gymnasium env: higher scores are better)"
+
+
+def name(runs: Sequence[Mapping[str, Any]]) -> str:
+    """What :func:`objective` computes for these runs."""
+    return GYM_NAME if runs and "env_id" in runs[0] else NAME
 
 
 def steps_to_first_loop(metrics: Mapping[str, Any]) -> tuple[int, bool]:
@@ -30,4 +36,6 @@ def objective(runs: Sequence[Mapping[str, Any]]) -> float:
     """The IQM (Agarwal et al. 2021) of :func:`steps_to_first_loop` over the seeds of one run; lower is better."""
     if not runs:
         raise ValueError("no runs")
+    if "env_id" in runs[0]:  # a Gymnasium env: the score of the final weights, negated for a minimiser
+        return -float(iqm(np.array([m["final_score"] for m in runs], dtype=float)))
     return float(iqm(np.array([steps_to_first_loop(m)[0] for m in runs], dtype=float)))

@@ -189,17 +189,30 @@ class Learner:
     def policy(self, row: int) -> Callable[[np.ndarray], int]:
         """Agent ``row``'s greedy policy on its weights as they are now (noisy layers at their means), computed as
         K = 1 computes it."""
+        act = self.act(row)
+        return lambda obs: int(act(obs[None])[0])
+
+    def act(self, row: int) -> Callable[[np.ndarray], np.ndarray]:
+        """Agent ``row``'s greedy actions for many observations at once: (M, obs_dim) -> (M,), as :meth:`policy`."""
         if self.path == NUMPY:
             layers = [(w[row : row + 1], b[row : row + 1]) for w, b in self.eval_layers]
-            return lambda obs: int(greedy_actions(layers, obs[None], self.network.dueling)[0])
+            return lambda obs: q_values(layers, obs[None], self.network.dueling)[0].argmax(axis=-1)
         mine = {name: v[row : row + 1] for name, v in self.views.items()}
 
-        def act(obs: np.ndarray) -> int:
+        def act(obs: np.ndarray) -> np.ndarray:
             with torch.no_grad():
-                out = self.network(mine, self._t(obs[None, None]))
-                return int(self.q_from(out)[0, 0].argmax().item())
+                out = self.network(mine, self._t(obs[None]))
+                return self.q_from(out)[0].argmax(dim=-1).cpu().numpy()
 
         return act
+
+    def weights(self, row: int) -> dict[str, torch.Tensor]:
+        """A copy of agent ``row``'s Eval_net, by parameter name (train.keep_best's best weights)."""
+        return self._row(self.params, row)
+
+    def set_weights(self, row: int, weights: dict[str, torch.Tensor]) -> None:
+        """Agent ``row``'s Eval_net := ``weights`` (the rest of its state as it is)."""
+        self._load_row(self.params, row, weights)
 
     # --------------------------------------------------------------------------------- the learning step
 

@@ -23,21 +23,33 @@ from typing import Any
 import numpy as np
 import torch
 
-from dqn_patrol.config import Config, env_settings, settle, validate
+from dqn_patrol.config import Config, env_settings, is_patrol, settle, validate
 from dqn_patrol.dqn.learner import Learner
 from dqn_patrol.dqn.replay import ReplayMemory
 from dqn_patrol.env import PatrolRingEnv
+from dqn_patrol.env.gym_rows import EvalPool, GymRows, GymSeedEnv
 from dqn_patrol.env.vector import PatrolRingVectorEnv, SingleEnvRows, env_rows
 from dqn_patrol.patrol import greedy_patrol
 from dqn_patrol.run.checkpoint import run_dir_lock
+from dqn_patrol.run.evaluation import Score, episodes_score, patrol_score
 from dqn_patrol.run.memory import check_memory
 from dqn_patrol.run.record import Progress, log_learn
 from dqn_patrol.run.session import DIVERGED, Session
 from dqn_patrol.schedule import greedy_probability, mu_at, per_beta
 
 
-def make_env(cfg: Config) -> PatrolRingEnv:
+def make_env(cfg: Config) -> PatrolRingEnv | GymSeedEnv:
+    """Seed ``cfg.seed``'s env: the patrol env of ``env.*``, or the Gymnasium env ``env.id``."""
+    return make_patrol_env(cfg) if is_patrol(cfg) else GymSeedEnv(cfg.env.id, cfg.seed)
+
+
+def make_patrol_env(cfg: Config) -> PatrolRingEnv:
     return PatrolRingEnv(**env_settings(cfg), mu=settle(cfg).variant.mu, gamma=cfg.agent.gamma)  # type: ignore[arg-type]
+
+
+def make_rows(envs: list[Any]) -> PatrolRingVectorEnv | SingleEnvRows | GymRows:
+    """The seeds' envs as the loop's rows: the patrol env's array form, or Gymnasium envs one after another."""
+    return GymRows(envs) if isinstance(envs[0], GymSeedEnv) else env_rows(envs)
 
 
 def seeded_generators(seed: int) -> tuple[np.random.Generator, np.random.Generator, np.random.Generator]:
@@ -54,13 +66,14 @@ class Seed:
     cfg: Config  # the single run's config (seed = this seed)
     column: int  # its replay memory column
     run_dir: Path
-    env: PatrolRingEnv  # its training env (the rows hand its state back at a checkpoint or a stop)
-    eval_env: PatrolRingEnv  # greedy patrols run here, never disturbing the training curriculum
+    env: Any  # its training env, PatrolRingEnv or GymSeedEnv (the rows hand its state back at a checkpoint or a stop)
+    eval_env: PatrolRingEnv | None  # greedy patrols run here, never disturbing the training curriculum (patrol env)
     explore_rng: np.random.Generator
     progress: Progress = field(default_factory=Progress)
     writer: Any = None
     charged: float = 0.0  # wall seconds charged up to the last change of the active set
     greedy_segments: int = 0  # the most segments a greedy patrol has reached (shown by the progress bar)
+    best: dict[str, torch.Tensor] | None = None  # train.keep_best: Eval_net at the best periodic evaluation
 
 
 class Training(Session):
@@ -71,6 +84,8 @@ class Training(Session):
         validate(cfg)
         super().__init__(cfg, run_dir)  # the run dir's side (dqn_patrol.run.session)
         k = cfg.train.num_seeds
+        self.patrol = is_patrol(cfg)
+        self.pool = None if self.patrol else EvalPool(cfg.env.id)  # greedy episodes on a Gymnasium env
         probe = make_env(cfg)
         check_memory(cfg, probe.obs_dim, probe.n_actions)
         torch.set_num_threads(1)  # a tiny network: threads only add overhead and nondeterminism
@@ -79,7 +94,7 @@ class Training(Session):
         for column in range(k):
             s = cfg.seed + column
             scfg = dataclasses.replace(cfg, seed=s)
-            env, eval_env = make_env(scfg), make_env(scfg)
+            env, eval_env = make_env(scfg), (make_patrol_env(scfg) if self.patrol else None)
             replay_rng, explore_rng, noise_rng = seeded_generators(s)
             replay_rngs.append(replay_rng)
             noise_rngs.append(noise_rng)
@@ -92,7 +107,7 @@ class Training(Session):
         self.learner = Learner(cfg.agent, self.obs_dim, self.n_actions, seeds, noise_rngs, cfg.device)
         self.active: list[Seed] = []  # the seeds training, in learner / env row order
         self.env_steps = 0
-        self.envs: PatrolRingVectorEnv | SingleEnvRows
+        self.envs: PatrolRingVectorEnv | SingleEnvRows | GymRows
 
     def seed_state(self, row: int, seed: Seed, *, finished: bool) -> dict[str, Any]:
         """Everything seed ``seed`` (at row ``row``) needs to go on; a finished one's leaves out the replay memory."""
@@ -102,6 +117,7 @@ class Training(Session):
             "replay": None if finished else self.replay.state_dict(seed.column),
             "env": self.envs.state(row),
             "progress": asdict(seed.progress),
+            "best": seed.best,
         }
 
     def _loop(self, bar: Any, fresh: bool) -> None:
@@ -113,13 +129,13 @@ class Training(Session):
         cfg = self.cfg
         a, t = cfg.agent, cfg.train
         if t.max_episodes <= 0:
-            self.envs = env_rows([s.env for s in self.active])
+            self.envs = make_rows([s.env for s in self.active])
             self._stop(dict.fromkeys(range(len(self.active)), "max_episodes"))
             return
         if fresh:
             for seed in self.active:
                 seed.env.reset()  # s_1: the first segment's start (Algorithm 1's first episode; section 3.2)
-        envs = self.envs = env_rows([s.env for s in self.active])
+        envs = self.envs = make_rows([s.env for s in self.active])
         envs.mu = mu = mu_at(self.learner.learn_steps, cfg.variant.mu, cfg.variant.mu_switch_step)
         obs = envs.observe()
         returns = np.array([s.progress.episode_return for s in self.active])  # each seed's episode return so far
@@ -176,7 +192,7 @@ class Training(Session):
                         new_mu = mu_at(steps, cfg.variant.mu, cfg.variant.mu_switch_step)
                         if new_mu != mu:
                             mu = envs.mu = new_mu
-                        segments = envs.segment.tolist()
+                        segments = envs.segment.tolist() if self.patrol else [None] * len(seeds)
                         for seed, loss, segment in zip(seeds, losses.tolist(), segments, strict=True):
                             seed.progress.losses.append(loss)
                             log_learn(seed.writer, seed.progress, loss, steps, cfg, mu, segment, eps, self.env_steps)
@@ -191,7 +207,7 @@ class Training(Session):
                     p.env_steps, p.episode_return = self.env_steps, float(returns[j])
                     p.episode_length = envs.episode_steps(j)
                     p.end_episode(bool(loop_done[j]), self.learner.learn_steps)
-                    check = loop_done[j] or p.episode % t.eval_every == 0
+                    check = self.patrol and (loop_done[j] or p.episode % t.eval_every == 0)
                     if check and self.learner.learn_steps > 0 and self._greedy_check(j) and t.stop_on_loop:
                         stops[j] = "greedy_loop_completed"
                     elif p.episode >= t.max_episodes:
@@ -201,6 +217,8 @@ class Training(Session):
                         returns[j] = 0.0
                 if resets:
                     obs[resets] = envs.reset(resets)
+                if t.eval_period and self.env_steps % t.eval_period == 0:
+                    self._evaluate()  # the greedy policies' scores (not Algorithm 1: the run's measurements)
                 # -------------------------------------------------------------------------------------------
                 if self.env_steps % 100 == 0 and self._tick(bar):  # the progress bar; a timed checkpoint due
                     break
@@ -217,11 +235,30 @@ class Training(Session):
             obs, returns = obs[keep], returns[keep]
             self._pause(stops)  # write the seeds that stopped; a checkpoint; an interruption
 
+    def score(self, row: int) -> Score:
+        """The greedy policy of batch row ``row`` now: one patrol, or ``train.eval_episodes`` episodes."""
+        if self.pool is None:
+            return patrol_score(self.active[row].eval_env, self.learner.policy(row))
+        return episodes_score(self.pool, self.learner.act(row), self.cfg.train.eval_episodes)
+
+    def _evaluate(self) -> None:
+        """Every ``train.eval_period`` env steps: each seed's greedy score to TensorBoard; the best kept."""
+        for row, seed in enumerate(self.active):
+            score = self.score(row)
+            for tag, value in score.scalars.items():
+                seed.writer.add_scalar(tag, value, self.env_steps)
+            p = seed.progress
+            if p.best_eval_score is None or score.value > p.best_eval_score:
+                p.best_eval_score, p.best_eval_env_step = score.value, self.env_steps
+                if self.cfg.train.keep_best:
+                    seed.best = self.learner.weights(row)
+
     def _greedy_check(self, row: int) -> bool:
         seed = self.active[row]
         p = seed.progress
         if p.first_greedy_loop_learn_step is not None:
             return True
+        assert seed.eval_env is not None  # the patrol env's check
         result = greedy_patrol(seed.eval_env, self.learner.policy(row))
         seed.greedy_segments = max(seed.greedy_segments, result.segments_reached)
         if result.completed:

@@ -38,6 +38,8 @@ class Progress:
     first_greedy_loop_learn_step: int | None = None
     first_greedy_loop_env_step: int | None = None
     first_greedy_loop_time_s: float | None = None
+    best_eval_score: float | None = None  # the best periodic greedy evaluation (train.eval_period) so far
+    best_eval_env_step: int | None = None  # and the env step it was made at
     elapsed_s: float = 0.0  # wall seconds charged to this seed over every resumption
     stop_reason: str = ""
     losses: list[float] = field(default_factory=list)
@@ -90,10 +92,19 @@ class BurstWriter:
 
 
 def log_learn(
-    writer: Any, p: Progress, loss: float, step: int, cfg: Config, mu: float, segment: int, greedy: float, x: int
+    writer: Any,
+    p: Progress,
+    loss: float,
+    step: int,
+    cfg: Config,
+    mu: float,
+    segment: int | None,
+    greedy: float,
+    x: int,
 ) -> None:
     """TensorBoard at x = the env step (``x``): the mean loss every ``train.log_every`` learning steps (``step``),
-    the episodes' means and the schedule every ``train.log_stats_every``."""
+    the episodes' means and the schedule every ``train.log_stats_every`` (mu and the segment on the patrol env,
+    ``segment`` None elsewhere)."""
     w, t = p.window, cfg.train
     w["loss"] += loss
     w["n"] += 1
@@ -105,8 +116,9 @@ def log_learn(
             writer.add_scalar("train/episode_reward", w["ret"] / w["eps"], x)
             writer.add_scalar("train/episode_length", w["len"] / w["eps"], x)
         writer.add_scalar("train/epsilon_random", 1.0 - greedy, x)  # greedy: P(greedy action) now
-        writer.add_scalar("train/mu", mu, x)
-        writer.add_scalar("train/segment", segment, x)
+        if segment is not None:
+            writer.add_scalar("train/mu", mu, x)
+            writer.add_scalar("train/segment", segment, x)
         writer.add_scalar("train/episode", p.episode, x)
         writer.add_scalar("train/learning_steps", step, x)
         w["ret"], w["len"], w["eps"] = 0.0, 0, 0
@@ -147,6 +159,43 @@ def metrics(
         "first_greedy_loop_learn_step": p.first_greedy_loop_learn_step,
         "first_greedy_loop_env_step": p.first_greedy_loop_env_step,
         "first_greedy_loop_time_s": p.first_greedy_loop_time_s,
+        "stop_reason": p.stop_reason,
+        "replay_bytes_per_transition": ReplayMemory.bytes_per_transition(obs_dim),
+    }
+
+
+def best_metrics(p: Progress, best: PatrolResult | None) -> dict[str, Any]:
+    """The patrol env's periodic evaluations in ``metrics.json`` (with train.eval_period): the best greedy patrol's
+    env step, and with train.keep_best that patrol's result."""
+    out: dict[str, Any] = {"best_eval_env_step": p.best_eval_env_step}
+    if best is not None:
+        out |= {"best_greedy_loop_completed": best.completed, "best_greedy_segments_reached": best.segments_reached}
+    return out
+
+
+def gym_metrics(
+    cfg: Config, p: Progress, learn_steps: int, scores: dict[str, dict[str, Any]], obs_dim: int
+) -> dict[str, Any]:
+    """``metrics.json`` of a seed trained on a Gymnasium env: the final weights' score and the best evaluated
+    weights' (``scores``: their mean and standard deviation over train.score_episodes greedy episodes)."""
+    window = p.losses[-FINAL_LOSS_WINDOW:]
+    final, best = scores["final"], scores.get("best")
+    return {
+        "seed": cfg.seed,
+        "env_id": cfg.env.id,
+        "algo": cfg.algo,
+        "operation_time_s": round(p.elapsed_s, 3),
+        "total_training_steps": learn_steps,
+        "final_loss": float(np.mean(window)) if window else None,
+        "env_steps": p.env_steps,
+        "episodes": p.episode,
+        "score_episodes": final["episodes"],
+        "final_score": final["mean"],
+        "final_score_std": final["std"],
+        "best_eval_score": p.best_eval_score,
+        "best_eval_env_step": p.best_eval_env_step,
+        "best_score": best["mean"] if best else None,
+        "best_score_std": best["std"] if best else None,
         "stop_reason": p.stop_reason,
         "replay_bytes_per_transition": ReplayMemory.bytes_per_transition(obs_dim),
     }

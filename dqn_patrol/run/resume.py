@@ -10,14 +10,15 @@ from typing import Any
 
 from omegaconf import OmegaConf
 
-from dqn_patrol.config import Config, ConfigError
+from dqn_patrol.config import Config, ConfigError, is_patrol
 from dqn_patrol.run.checkpoint import CheckpointError, load_checkpoint
 
 CHECKPOINT = "checkpoint.pt"
 # 3: one loop for K seeds; a checkpoint holds {seed: state}, the replay rows with their flags and priorities.
 # 4: the counters say whose loops they count (exploring_loops); a constant mu is a variant of its own.
 # 5: one learner's state for either path: parameters, Target_net and optimizer buffers by part name, NoisyNet noise.
-CHECKPOINT_FORMAT = 5
+# 6: any Gymnasium env (a seed's env state is its episode's start and actions); the best evaluated weights.
+CHECKPOINT_FORMAT = 6
 # How a run is shown and how often it is saved, not what it computes (device does change it: the learner).
 RESUME_FREE_KEYS = ("train.progress", "train.checkpoint_every", "train.checkpoint_every_s")
 
@@ -59,7 +60,12 @@ def code_digest() -> str:
 
 
 def identity(cfg: Config) -> dict[str, str]:
-    """What defines a run beyond its config values: the map file's contents and the code's (SHA-256 each)."""
+    """What defines a run beyond its config values: the map file's contents (on another env, the Gymnasium
+    version that defines it) and the code's (SHA-256 each)."""
+    if not is_patrol(cfg):
+        import gymnasium
+
+        return {"map": f"gymnasium {gymnasium.__version__}: {cfg.env.id}", "code": code_digest()}
     map_path = Path(cfg.env.map)
     map_digest = hashlib.sha256(map_path.read_bytes()).hexdigest() if map_path.is_file() else cfg.env.map
     return {"map": map_digest, "code": code_digest()}
@@ -69,6 +75,10 @@ def check_identity(saved: dict[str, str] | None, cfg: Config, path: Path) -> Non
     """Refuse a run dir whose map file changed since it was written; warn where the code did."""
     now = identity(cfg)
     saved = saved or {}
+    if saved.get("map") != now["map"] and not is_patrol(cfg):
+        raise ConfigError(
+            f"env.id={cfg.env.id}: {path} was trained on {saved.get('map')}, this is {now['map']}; use a new run dir"
+        )
     if saved.get("map") != now["map"]:
         raise ConfigError(
             f"env.map={cfg.env.map}: the map differs from the one {path} was trained on (edited in place?); "

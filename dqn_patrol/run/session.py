@@ -23,19 +23,24 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
+from threadpoolctl import threadpool_limits
 
 from dqn_patrol.config import Config
 from dqn_patrol.dqn.learner import Learner, flush_denormals
 from dqn_patrol.dqn.replay import ReplayMemory
+from dqn_patrol.env.gym_rows import EvalPool, GymRows
 from dqn_patrol.env.vector import PatrolRingVectorEnv, SingleEnvRows
-from dqn_patrol.patrol import greedy_patrol
+from dqn_patrol.patrol import PatrolResult, greedy_patrol
 from dqn_patrol.run.checkpoint import CheckpointError, save_checkpoint, write_json
+from dqn_patrol.run.evaluation import final_scores
 from dqn_patrol.run.record import (
     LOSSES,
     METRICS,
     BurstWriter,
     Progress,
+    best_metrics,
     compact_events,
+    gym_metrics,
     metrics,
     results_match,
     write_results,
@@ -81,9 +86,10 @@ class Session:
     active: list[Seed]  # the seeds training, in learner / env row order
     learner: Learner
     replay: ReplayMemory
-    envs: PatrolRingVectorEnv | SingleEnvRows
+    envs: PatrolRingVectorEnv | SingleEnvRows | GymRows
     env_steps: int
     obs_dim: int
+    pool: EvalPool | None  # None on the patrol env
 
     def __init__(self, cfg: Config, run_dir: Path) -> None:
         self.cfg, self.run_dir = cfg, run_dir
@@ -157,6 +163,7 @@ class Session:
             self.replay.load_state_dict(seed.column, state["replay"])
             seed.env.load_state_dict(state["env"])
             seed.progress = Progress(**state["progress"])
+            seed.best = state["best"]
         except (KeyError, TypeError, ValueError, RuntimeError) as err:
             raise CheckpointError(
                 f"checkpoint {self.run_dir / CHECKPOINT} does not hold a complete training state ({err})"
@@ -215,7 +222,7 @@ class Session:
         bar = self._progress_bar()
         handlers = self._catch_signals()
         try:  # a diverging network overflows: its loss reports it with the learning step
-            with flush_denormals(), np.errstate(over="ignore", invalid="ignore"):
+            with flush_denormals(), np.errstate(over="ignore", invalid="ignore"), threadpool_limits(1):
                 self._loop(bar, fresh=not restored)
         finally:
             for signum, handler in handlers.items():
@@ -318,8 +325,7 @@ class Session:
                 continue
             p.stop_reason, p.elapsed_s = reason, seed.charged
             self.envs.write_state(j, seed.env)  # the env as the single run leaves it
-            final = greedy_patrol(seed.eval_env, self.learner.policy(j))
-            result = metrics(seed.cfg, p, self.learner.learn_steps, final, self.obs_dim, seed.env.num_segments)
+            result = self._results(j, seed)
             # Order matters for a kill at any moment: the checkpoint marked finished (holding the metrics) first,
             # then the loss curve and metrics.json, each atomic; a rerun rewrites whichever is missing.
             state = {
@@ -341,6 +347,43 @@ class Session:
             self.envs.keep(keep)
         self.active = [self.active[j] for j in keep]
 
+    def _with_best(self, row: int, seed: Seed, score: Any) -> Any:
+        """``score(row)`` on the best evaluated weights (train.keep_best), the final ones put back after."""
+        if seed.best is None:
+            return None
+        final = self.learner.weights(row)
+        self.learner.set_weights(row, seed.best)
+        try:
+            return score(row)
+        finally:
+            self.learner.set_weights(row, final)
+
+    def _results(self, row: int, seed: Seed) -> dict[str, Any]:
+        """``metrics.json`` of the seed at batch row ``row``: its final greedy patrol (patrol env), or its final and
+        best weights scored on train.score_episodes greedy episodes (a Gymnasium env)."""
+        p, steps = seed.progress, self.learner.learn_steps
+        if self.pool is not None:
+            pool, n = self.pool, self.cfg.train.score_episodes
+
+            def score(r: int) -> dict[str, Any]:
+                return final_scores(pool, self.learner.act(r), n)
+
+            scores = {"final": score(row)}
+            best = self._with_best(row, seed, score)
+            if best is not None:
+                scores["best"] = best
+            return gym_metrics(seed.cfg, p, steps, scores, self.obs_dim)
+        assert seed.eval_env is not None
+        eval_env = seed.eval_env
+
+        def patrol(r: int) -> PatrolResult:
+            return greedy_patrol(eval_env, self.learner.policy(r))
+
+        result = metrics(seed.cfg, p, steps, patrol(row), self.obs_dim, seed.env.num_segments)
+        if self.cfg.train.eval_period:
+            result |= best_metrics(p, self._with_best(row, seed, patrol))
+        return result
+
     def _progress_bar(self) -> Any:
         if not self.cfg.train.progress:
             return None
@@ -354,10 +397,16 @@ class Session:
 
     def _show(self, bar: Any) -> None:
         bar.update(self.env_steps - bar.n)  # to the env step itself: a resumed run starts between two shows
-        if self.env_steps % 1000 == 0:
+        if self.env_steps % 1000:
+            return
+        done = len(self.seeds) - len(self.active)
+        finished = f"seeds done {done}/{len(self.seeds)}, " if len(self.seeds) > 1 else ""
+        episode = max(s.progress.episode for s in self.active)
+        if self.pool is None:
             segments = self.seeds[0].env.num_segments
             best = max(s.greedy_segments for s in self.active)
-            done = len(self.seeds) - len(self.active)
-            finished = f"seeds done {done}/{len(self.seeds)}, " if len(self.seeds) > 1 else ""
-            episode = max(s.progress.episode for s in self.active)
             bar.set_postfix_str(f"{finished}episode {episode}, greedy patrol best {best}/{segments} segments")
+            return
+        scores = [s.progress.best_eval_score for s in self.active if s.progress.best_eval_score is not None]
+        evaluated = f", eval best {max(scores):.4g}" if scores else ""
+        bar.set_postfix_str(f"{finished}episode {episode}{evaluated}")
