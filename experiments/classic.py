@@ -1,0 +1,342 @@
+"""``python -m experiments.classic`` (``make classic``): the DQN on classic control against published figures.
+
+Every preset of ``conf/zoo/`` (RL Zoo's tuned DQN settings, one Gymnasium env each) x every algo (dqn,
+rainbow_lite, rainbow) is a cell; a cell trains ``--seeds`` seeds (0..S-1) in one batched job, two cells at a
+time (one per CPU), into ``outputs/classic/seeds<S>/<preset>/<algo>``. A finished cell is reported, not trained
+again, so an interrupted run continues where it stopped. Each seed's run evaluates its greedy policy every
+``train.eval_period`` env steps, keeps the best weights, and scores the final and the best weights on 100 greedy
+episodes (RL Zoo evaluates one final run deterministically; the best weights are Henderson et al.'s point).
+
+The report (``classic.md``, ``runs.csv``, ``curves.png``) covers every cell of the runs dir (those not run yet
+are named) and goes to ``experiments/classic/`` at 20 seeds, else beside its runs: per cell the IQM of the best
+and of the final score with 95% stratified-bootstrap intervals (Agarwal et al. 2021), the median, and the share
+of seeds reaching the env's solved threshold (Gymnasium's ``reward_threshold``), beside RL Zoo's and CleanRL's
+published figures (``experiments/classic/peers.csv``, each with its source).
+
+algo=rainbow explores by its noisy layers only and learns C51's cross-entropy: its cells set
+``agent.exploration_fraction=null agent.loss=mse`` over the preset's epsilon schedule and Huber loss.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import os
+import subprocess
+import sys
+import time
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+OUT = ROOT / "experiments" / "classic"
+RUNS = ROOT / "outputs" / "classic"
+PRESETS = ("cartpole", "acrobot", "mountaincar", "lunarlander")
+ALGOS = ("dqn", "rainbow_lite", "rainbow")
+SEEDS = 20
+ALGO_OVERRIDES = {"rainbow": ["agent.exploration_fraction=null", "agent.loss=mse"]}
+CURVE_RESAMPLES = 2000  # per eval step of the curves' intervals (the table's use stats.RESAMPLES)
+
+
+@dataclass(frozen=True)
+class Cell:
+    preset: str
+    algo: str
+
+    def overrides(self, seeds: int) -> list[str]:
+        over = [f"zoo={self.preset}", f"algo={self.algo}", *ALGO_OVERRIDES.get(self.algo, [])]
+        return [*over, f"train.num_seeds={seeds}", "train.progress=false"]
+
+    def run_dir(self, runs: Path) -> Path:
+        return runs / self.preset / self.algo
+
+
+def train_cell(cell: Cell, seeds: int, runs: Path) -> tuple[Cell, int, float, str]:
+    """Train (or report) one cell in its own process: (cell, exit status, wall seconds, last stderr line)."""
+    run_dir = cell.run_dir(runs)
+    cmd = [sys.executable, "-m", "dqn_patrol.train", *cell.overrides(seeds), f"hydra.run.dir={run_dir}"]
+    start = time.perf_counter()
+    proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True)
+    wall = time.perf_counter() - start
+    last = (proc.stderr.strip().splitlines() or [""])[-1]
+    return cell, proc.returncode, wall, last
+
+
+def cell_finished(cell: Cell, seeds: int, runs: Path) -> bool:
+    return all((cell.run_dir(runs) / f"seed{s}" / "metrics.json").is_file() for s in range(seeds))
+
+
+def run_cells(cells: list[Cell], seeds: int, runs: Path, jobs: int) -> dict[str, float]:
+    """Train the cells not finished yet, ``jobs`` at a time; each trained cell's wall seconds (``timing.json``)."""
+    runs.mkdir(parents=True, exist_ok=True)
+    timing_path = runs / "timing.json"
+    timing: dict[str, float] = json.loads(timing_path.read_text()) if timing_path.is_file() else {}
+    todo = [c for c in cells if not cell_finished(c, seeds, runs)]
+    for c in cells:
+        if c not in todo:
+            print(f"{c.preset}/{c.algo}: finished before, reported", flush=True)
+    failed = []
+    with ThreadPoolExecutor(max_workers=jobs) as pool:  # each cell is its own process; threads only wait
+        for cell, rc, wall, last in pool.map(lambda c: train_cell(c, seeds, runs), todo):
+            key = f"{cell.preset}/{cell.algo}"
+            print(f"{key}: {'done' if rc == 0 else f'FAILED ({last})'} in {wall:.0f} s", flush=True)
+            if rc == 0:
+                timing[key] = timing.get(key, 0.0) + wall
+                tmp = timing_path.with_suffix(".tmp")
+                tmp.write_text(json.dumps(timing, indent=2, sort_keys=True))
+                os.replace(tmp, timing_path)
+            else:
+                failed.append(key)
+    if failed:
+        raise SystemExit(f"error: cells failed: {', '.join(failed)} (rerun to retry them)")
+    return timing
+
+
+# ---------------------------------------------------------------------------------------------- the report
+
+
+def read_runs(cells: list[Cell], seeds: int, runs: Path) -> list[dict[str, Any]]:
+    rows = []
+    for cell in cells:
+        for s in range(seeds):
+            path = cell.run_dir(runs) / f"seed{s}" / "metrics.json"
+            if path.is_file():
+                m = json.loads(path.read_text())
+                rows.append({"preset": cell.preset, "algo": cell.algo, **m})
+    return rows
+
+
+RUN_COLUMNS = (
+    "preset",
+    "algo",
+    "env_id",
+    "seed",
+    "final_score",
+    "final_score_std",
+    "best_score",
+    "best_score_std",
+    "best_eval_score",
+    "best_eval_env_step",
+    "env_steps",
+    "total_training_steps",
+    "episodes",
+    "final_loss",
+    "operation_time_s",
+)
+
+
+def write_csv(rows: list[dict[str, Any]], path: Path) -> None:
+    with path.open("w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=RUN_COLUMNS, extrasaction="ignore", lineterminator="\n")
+        w.writeheader()
+        w.writerows(rows)
+
+
+def read_peers(path: Path = OUT / "peers.csv") -> dict[str, dict[str, Any]]:
+    """RL Zoo's and CleanRL's published figures per env id (``peers.csv``: each with its source)."""
+    with path.open() as f:
+        return {row["env_id"]: row for row in csv.DictReader(f)}
+
+
+def solved_threshold(env_id: str) -> float | None:
+    import gymnasium
+
+    return gymnasium.spec(env_id).reward_threshold
+
+
+def eval_curve(run_dir: Path) -> dict[int, float]:
+    """A seed's periodic greedy evaluations (TensorBoard's eval/return), env step -> mean return."""
+    from tensorboard.backend.event_processing.event_file_loader import EventFileLoader
+
+    points: dict[int, float] = {}
+    for f in sorted((run_dir / "tb").glob("events.out.tfevents.*")):
+        for e in EventFileLoader(str(f)).Load():
+            for v in e.summary.value:
+                if v.tag == "eval/return":
+                    points[e.step] = float(v.tensor.float_val[0] if v.HasField("tensor") else v.simple_value)
+    return points
+
+
+def cpu_name() -> str:
+    """The CPU's model name (/proc/cpuinfo), else the platform's word for it."""
+    import platform
+
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
+def summarise(values: list[float], threshold: float | None) -> dict[str, Any]:
+    from dqn_patrol.analysis.stats import iqm, stratified_bootstrap_ci
+
+    x = np.asarray(values, dtype=float)
+    point, ci = stratified_bootstrap_ci([x], iqm)
+    solved = int((x >= threshold).sum()) if threshold is not None else None
+    return {"n": len(x), "iqm": point, "ci": ci, "median": float(np.median(x)), "solved": solved}
+
+
+def _fmt(s: dict[str, Any]) -> str:
+    ci = f" [{s['ci'][0]:.1f}, {s['ci'][1]:.1f}]" if s["ci"] else " (one seed: no interval)"
+    return f"{s['iqm']:.1f}{ci}"
+
+
+def report(cells: list[Cell], seeds: int, runs: Path, out: Path, timing: dict[str, float]) -> str:
+    """``runs.csv``, ``curves.png`` and ``classic.md`` in ``out``; returns the markdown."""
+    from dqn_patrol.analysis.figures import save_figure
+
+    out.mkdir(parents=True, exist_ok=True)
+    rows = read_runs(cells, seeds, runs)
+    write_csv(rows, out / "runs.csv")
+    peers = read_peers()
+    presets = [p for p in dict.fromkeys(c.preset for c in cells)]
+    lines = [
+        "# The DQN on classic control, beside RL Zoo and CleanRL",
+        "",
+        "Generated by `python -m experiments.classic` (`make classic`) from `runs.csv`; do not edit by hand.",
+        f"Seeds per cell: {seeds}. Machine: {cpu_name()}, {os.cpu_count()} CPUs.",
+        "",
+        "Each cell is one `conf/zoo/` preset (RL Zoo's tuned DQN settings, SB3's meaning) with one algo. Per seed:",
+        "the final weights and the best evaluated weights (periodic greedy evaluation, `train.keep_best`), each",
+        "scored on 100 greedy episodes from fixed reset seeds (other episodes than those that chose the best).",
+        "IQM with its 95% stratified-bootstrap interval over seeds; solved: seeds whose score reaches Gymnasium's",
+        "`reward_threshold`. RL Zoo's figure is one run evaluated deterministically; CleanRL's is the mean",
+        "episodic return of 3 seeds at 500k env steps (another budget and network). Goal: the best score's IQM",
+        "interval reaches RL Zoo's figure (its upper end at or above it).",
+        "",
+    ]
+    goal_lines = []
+    for preset in presets:
+        done = [
+            c for c in cells if c.preset == preset and any(r["preset"] == preset and r["algo"] == c.algo for r in rows)
+        ]
+        if not done:
+            continue
+        env_id = next(r["env_id"] for r in rows if r["preset"] == preset)
+        peer = peers.get(env_id, {})
+        threshold = solved_threshold(env_id)
+        lines += [
+            f"## {env_id} (`zoo={preset}`)",
+            "",
+            f"RL Zoo: {peer.get('rl_zoo', 'n/a')} at {peer.get('rl_zoo_steps', 'n/a')} env steps; "
+            f"CleanRL dqn.py: {peer.get('cleanrl', 'n/a')}. Solved at {threshold}.",
+            "",
+            "| algo | seeds | best score IQM [95% CI] | median | solved | final score IQM [95% CI] | median | solved "
+            "| wall s |",
+            "|---|---|---|---|---|---|---|---|---|",
+        ]
+        for cell in done:
+            mine = [r for r in rows if r["preset"] == preset and r["algo"] == cell.algo]
+            best = summarise([r["best_score"] for r in mine], threshold)
+            final = summarise([r["final_score"] for r in mine], threshold)
+            wall = timing.get(f"{preset}/{cell.algo}")
+            lines.append(
+                f"| {cell.algo} | {best['n']} | {_fmt(best)} | {best['median']:.1f} | {best['solved']}/{best['n']} "
+                f"| {_fmt(final)} | {final['median']:.1f} | {final['solved']}/{final['n']} "
+                f"| {'n/a' if wall is None else f'{wall:.0f}'} |"
+            )
+            zoo = float(peer["rl_zoo"]) if peer.get("rl_zoo") else None
+            if zoo is not None and best["ci"]:
+                met = best["ci"][1] >= zoo
+                gap = "" if met else f", short by {zoo - best['ci'][1]:.1f}"
+                goal_lines.append(
+                    f"- {env_id}, {cell.algo}: best IQM interval [{best['ci'][0]:.1f}, {best['ci'][1]:.1f}] "
+                    f"against RL Zoo's {zoo:g}: {'met' if met else 'missed'}{gap}"
+                )
+        lines.append("")
+    missing = [
+        f"{c.preset}/{c.algo}" for c in cells if not any(r["preset"] == c.preset and r["algo"] == c.algo for r in rows)
+    ]
+    lines += ["## Goal", "", *(goal_lines or ["- no cell with an interval yet"]), ""]
+    if missing:
+        lines += [f"Not run yet: {', '.join(missing)}.", ""]
+    total = sum(timing.values())
+    lines += [
+        "## Time",
+        "",
+        f"Cells trained: {len(timing)}; their wall seconds add up to {total:.0f} s ({total / 60:.1f} min), two cells",
+        "at a time on this machine (per cell in the tables above).",
+        "",
+        "![learning curves](curves.png)",
+        "",
+    ]
+    fig = curves_figure(cells, seeds, runs, presets)
+    if fig is not None:
+        save_figure(fig, out / "curves.png")
+    text = "\n".join(lines)
+    (out / "classic.md").write_text(text)
+    return text
+
+
+def curves_figure(cells: list[Cell], seeds: int, runs: Path, presets: list[str]) -> Any:
+    """IQM of the periodic greedy evaluations against env steps, with its 95% stratified-bootstrap band."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from dqn_patrol.analysis.stats import iqm, stratified_bootstrap_ci
+
+    shown = [p for p in presets if any(cell_finished(c, seeds, runs) for c in cells if c.preset == p)]
+    if not shown:
+        return None
+    fig, axes = plt.subplots(1, len(shown), figsize=(4.2 * len(shown), 3.4), squeeze=False)
+    for ax, preset in zip(axes[0], shown, strict=True):
+        for cell in (c for c in cells if c.preset == preset and cell_finished(c, seeds, runs)):
+            curves = [eval_curve(cell.run_dir(runs) / f"seed{s}") for s in range(seeds)]
+            steps = sorted(set.intersection(*(set(c) for c in curves)))
+            mat = np.array([[c[x] for x in steps] for c in curves])
+            mid, lo, hi = [], [], []
+            for j in range(len(steps)):
+                point, ci = stratified_bootstrap_ci([mat[:, j]], iqm, resamples=CURVE_RESAMPLES)
+                mid.append(point)
+                lo.append(ci[0] if ci else point)
+                hi.append(ci[1] if ci else point)
+            (line,) = ax.plot(steps, mid, label=cell.algo)
+            ax.fill_between(steps, lo, hi, color=line.get_color(), alpha=0.2)
+        ax.set_title(f"zoo={preset}")
+        ax.set_xlabel("env steps")
+        ax.set_ylabel("greedy return (IQM)")
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    return fig
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(prog="python -m experiments.classic", description=__doc__.splitlines()[0])
+    parser.add_argument("--seeds", type=int, default=SEEDS)
+    parser.add_argument("--presets", default=",".join(PRESETS), help=f"comma-separated, of {', '.join(PRESETS)}")
+    parser.add_argument("--algos", default=",".join(ALGOS), help=f"comma-separated, of {', '.join(ALGOS)}")
+    parser.add_argument("--jobs", type=int, default=2, help="cells at a time (default 2: one per CPU)")
+    parser.add_argument("--runs", type=Path, default=None, help="where the runs go (default outputs/classic/seeds<S>)")
+    parser.add_argument("--out", type=Path, default=None, help="the report's dir (default: see the module doc)")
+    parser.add_argument("--report-only", action="store_true", help="write the report from the runs there are")
+    args = parser.parse_args(argv)
+    presets, algos = args.presets.split(","), args.algos.split(",")
+    bad = [p for p in presets if p not in PRESETS] + [a for a in algos if a not in ALGOS]
+    if bad or args.seeds < 1 or args.jobs < 1:
+        what = f"unknown {', '.join(bad)}" if bad else "--seeds and --jobs must be >= 1"
+        raise SystemExit(f"error: {what} (presets: {', '.join(PRESETS)}; algos: {', '.join(ALGOS)})")
+    cells = [Cell(p, a) for p in presets for a in algos]
+    every = [Cell(p, a) for p in PRESETS for a in ALGOS]  # the report shows every cell of the runs dir
+    runs = args.runs or RUNS / f"seeds{args.seeds}"
+    out = args.out or (OUT if args.seeds == SEEDS else runs / "report")
+    if args.report_only:
+        timing_path = runs / "timing.json"
+        timing = json.loads(timing_path.read_text()) if timing_path.is_file() else {}
+    else:
+        timing = run_cells(cells, args.seeds, runs, args.jobs)
+    report(every, args.seeds, runs, out, timing)
+    print(f"report: {out / 'classic.md'}")
+
+
+if __name__ == "__main__":
+    main()
