@@ -37,7 +37,8 @@ from __future__ import annotations
 
 import copy
 from collections.abc import Sequence
-from typing import Any
+from dataclasses import dataclass
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -49,6 +50,138 @@ from dqn_patrol.env.rules import COLLISION, crossing, legal_move, move_case, out
 # The (segment, cell, action) table holds eq. (7)'s own case of each move (dqn_patrol.env.rules.move_case); the step
 # applies the same rules as the single env to all rows (rules.outcome), then looks the reward up in reward_table(mu),
 # the same table the single env reads.
+
+
+@dataclass(frozen=True)
+class StepTables:
+    """Everything a step or a reset reads from a grid, per segment (module docstring: why this is exact).
+
+    Arrays over ``key = segment * H * W + cell`` (cell ``r * W + c``) and the action: ``next`` the cell a move
+    leads to or -1 (an obstacle, the grid's edge, a cut corner), ``cross`` its winding crossing, ``code`` eq. (7)'s
+    case of the move before the target is looked at; ``potential`` Phi / mu per key (None without shaping). Per
+    segment: ``grids`` and ``blocked`` (n_seg, H, W), ``start`` and ``target`` cell indices.
+    """
+
+    grids: np.ndarray
+    blocked: np.ndarray
+    start: np.ndarray
+    target: np.ndarray
+    next: np.ndarray
+    cross: np.ndarray
+    code: np.ndarray
+    potential: np.ndarray | None
+    observations: np.ndarray | None  # (keys, obs_dim) float32, when asked for
+    width: int
+    hw: int
+    last: int  # the last segment's index
+    max_episode_steps: int
+    shaping: str
+    gamma: float
+
+
+def step_tables(env: PatrolRingEnv, observations: bool = False) -> StepTables:
+    """The :class:`StepTables` of ``env``'s configuration, computed by the env's own code.
+
+    A scratch copy of ``env`` walks through the segments as play would (``_restart_patrol``, then
+    ``_advance_segment``), and every free cell and move of each segment is put to the rules the single env's step
+    calls (``legal_move``, ``crossing``, ``move_case``); ``observations=True`` also asks ``observe()`` on every
+    free cell (the vector env's observation table; the exact solver does not need it).
+    """
+    scratch = copy.deepcopy(env)
+    h, w = scratch.pmap.grid.shape
+    n_seg, n_act, hw = scratch.num_segments, scratch.n_actions, h * w
+    scratch._restart_patrol()
+    grids = np.zeros((n_seg, h, w), dtype=scratch.grid.dtype)
+    blockeds = np.zeros((n_seg, h, w), dtype=bool)
+    start = np.zeros(n_seg, dtype=np.intp)
+    target = np.zeros(n_seg, dtype=np.intp)
+    nxt_table = np.full((n_seg * hw, n_act), -1, dtype=np.intp)
+    cross = np.zeros((n_seg * hw, n_act), dtype=np.int64)
+    code = np.full((n_seg * hw, n_act), COLLISION, dtype=np.intp)
+    obs = np.zeros((n_seg * hw, scratch.obs_dim), dtype=np.float32) if observations else None
+    potential = np.zeros(n_seg * hw) if scratch.shaping != "none" else None  # Phi / mu, the env's
+    hole = scratch.route.hole
+    for s in range(n_seg):
+        if s:
+            scratch._advance_segment()
+        grid, bonus = scratch.grid, scratch._bonus
+        grids[s], blockeds[s] = grid, scratch.blocked
+        (sr, sc), (tr, tc) = scratch.segment_start, scratch.target
+        start[s], target[s] = sr * w + sc, tr * w + tc
+        if potential is not None and scratch._potential is not None:
+            potential[s * hw : (s + 1) * hw] = scratch._potential.ravel()
+        for r, c in np.argwhere(grid == 0).tolist():  # the cells a robot can stand on in segment s
+            key = s * hw + r * w + c
+            if obs is not None:
+                scratch._place((r, c))
+                obs[key] = scratch.observe()
+            for a, move in enumerate(scratch.moves):
+                nxt = legal_move(grid, (r, c), move)
+                if nxt is None:
+                    continue
+                nxt_table[key, a] = nxt[0] * w + nxt[1]
+                cross[key, a] = crossing((r, c), nxt, hole)
+                code[key, a] = move_case(False, bool(bonus[nxt]))
+    return StepTables(
+        grids, blockeds, start, target, nxt_table, cross, code, potential, obs, w, hw, n_seg - 1,
+        scratch.max_episode_steps, scratch.shaping, scratch.gamma,
+    )  # fmt: skip
+
+
+class Move(NamedTuple):
+    """What :func:`transition` computes for each row: the robot's cell and winding after the move, eq. (7)'s reward
+    (plus the shaping term) and the flags of :func:`dqn_patrol.env.rules.outcome`."""
+
+    pos: np.ndarray
+    winding: np.ndarray
+    reward: np.ndarray
+    terminated: np.ndarray
+    truncated: np.ndarray
+    loop_completed: np.ndarray
+    advance: np.ndarray
+
+
+def transition(
+    t: StepTables,
+    lut: np.ndarray,
+    mu: float,
+    segment: np.ndarray,
+    pos: np.ndarray,
+    winding: np.ndarray,
+    steps: np.ndarray | int,
+    actions: np.ndarray,
+) -> Move:
+    """``PatrolRingEnv.step`` for rows in the given states, changing none: the vector env's step, and the exact
+    solver's model (:mod:`dqn_patrol.optimum`).
+
+    Args:
+        t: the configuration's tables; ``lut`` eq. (7)'s ``reward_table`` of the rows' mu (of 0 with shaping), and
+            ``mu`` the shaping term's scale.
+        segment, pos, winding: each row's segment, cell index ``r * W + c`` and winding number before the move.
+        steps: the episode's steps, this move included (the step cap's count).
+        actions: integer actions, indexing the env's moves.
+    """
+    key = segment * t.hw + pos
+    nxt = t.next[key, actions]
+    collision = nxt < 0
+    winding = winding + t.cross[key, actions]  # 0 for an illegal move: the single env adds nothing then
+    pos = np.where(collision, pos, nxt)
+    # The single env's rules (dqn_patrol.env.rules), on all rows; nxt = -1 never equals a target.
+    _, code, terminated, truncated, loop_done, advance = outcome(
+        collision,
+        nxt == t.target[segment],
+        t.code[key, actions],
+        segment,
+        t.last,
+        winding,
+        steps,
+        t.max_episode_steps,
+    )
+    rewards = lut[code]
+    if t.potential is not None:  # the env's gamma Phi(s') - Phi(s), in the same float64 operations
+        phi0, phi1 = t.potential[key], t.potential[segment * t.hw + pos]
+        rewards = rewards + shaping_term(mu, t.gamma, phi0, phi1, terminated)
+    return Move(pos, winding, rewards, terminated, truncated, loop_done, advance)
 
 
 def _config_mismatch(env: PatrolRingEnv, ref: PatrolRingEnv) -> str | None:
@@ -107,7 +240,13 @@ class PatrolRingVectorEnv:
         self.max_episode_steps = ref.max_episode_steps
         # A scratch copy, so the caller's envs keep their state; it is also the configuration write_state checks.
         self._ref = copy.deepcopy(ref)
-        self._build_tables(self._ref)
+        self.tables = step_tables(self._ref, observations=True)
+        t = self.tables
+        self._w, self._hw, self._last = t.width, t.hw, t.last
+        self._grids, self._blockeds, self._start, self._target = t.grids, t.blocked, t.start, t.target
+        assert t.observations is not None
+        self._obs = t.observations
+        self.shaping, self.gamma = t.shaping, t.gamma
         self.mu = ref.mu
 
         n = len(envs)
@@ -124,49 +263,6 @@ class PatrolRingVectorEnv:
             self._read_state(k, env.state_dict())
 
     # ------------------------------------------------------------------------------------------ tables
-
-    def _build_tables(self, scratch: PatrolRingEnv) -> None:
-        """Everything a step or reset reads from a grid, per segment, computed by the env's own code.
-
-        ``scratch`` (a private copy) walks through the segments as play would: restart, then advance.
-        """
-        h, w = scratch.pmap.grid.shape
-        n_seg, n_act, hw = self.num_segments, self.n_actions, h * w
-        self._w, self._hw = w, hw
-        self._last = n_seg - 1
-        scratch._restart_patrol()
-        self._grids = np.zeros((n_seg, h, w), dtype=scratch.grid.dtype)
-        self._blockeds = np.zeros((n_seg, h, w), dtype=bool)
-        self._start = np.zeros(n_seg, dtype=np.intp)
-        self._target = np.zeros(n_seg, dtype=np.intp)
-        # Flat over key = segment * H * W + cell, so one gather serves all rows whatever their segment.
-        self._next = np.full((n_seg * hw, n_act), -1, dtype=np.intp)
-        self._cross = np.zeros((n_seg * hw, n_act), dtype=np.int64)
-        self._code = np.full((n_seg * hw, n_act), COLLISION, dtype=np.intp)
-        self._obs = np.zeros((n_seg * hw, self.obs_dim), dtype=np.float32)
-        self.shaping, self.gamma = scratch.shaping, scratch.gamma
-        self._potential = np.zeros(n_seg * hw) if scratch.shaping != "none" else None  # Phi / mu, the env's
-        hole = scratch.route.hole
-        for s in range(n_seg):
-            if s:
-                scratch._advance_segment()
-            grid, bonus = scratch.grid, scratch._bonus
-            self._grids[s], self._blockeds[s] = grid, scratch.blocked
-            (sr, sc), (tr, tc) = scratch.segment_start, scratch.target
-            self._start[s], self._target[s] = sr * w + sc, tr * w + tc
-            if self._potential is not None and scratch._potential is not None:
-                self._potential[s * hw : (s + 1) * hw] = scratch._potential.ravel()
-            for r, c in np.argwhere(grid == 0).tolist():  # the cells a robot can stand on in segment s
-                key = s * hw + r * w + c
-                scratch._place((r, c))
-                self._obs[key] = scratch.observe()
-                for a, move in enumerate(scratch.moves):
-                    nxt = legal_move(grid, (r, c), move)
-                    if nxt is None:
-                        continue
-                    self._next[key, a] = nxt[0] * w + nxt[1]
-                    self._cross[key, a] = crossing((r, c), nxt, hole)
-                    self._code[key, a] = move_case(False, bool(bonus[nxt]))
 
     def _read_state(self, row: int, state: dict[str, Any]) -> None:
         seg = int(state["segment"])
@@ -237,31 +333,11 @@ class PatrolRingVectorEnv:
         if a.shape != self._pos.shape:
             raise ValueError(f"step() takes {self.num_envs} actions, got an array of shape {a.shape}")
         seg = self._seg
-        key = seg * self._hw + self._pos
-        # (key, a) fancy indexing: negative or too large actions wrap or raise as moves[int(action)] does.
-        nxt = self._next[key, a]
-        collision = nxt < 0
-        self._winding += self._cross[key, a]  # 0 for an illegal move: the single env adds nothing then
-        self._pos = np.where(collision, self._pos, nxt)
-        self._steps += 1
-        # The single env's rules (dqn_patrol.env.rules), on all rows; nxt = -1 never equals a target.
-        _, code, terminated, truncated, loop_done, advance = outcome(
-            collision,
-            nxt == self._target[seg],
-            self._code[key, a],
-            seg,
-            self._last,
-            self._winding,
-            self._steps,
-            self.max_episode_steps,
-        )
-        rewards = self._lut[code]
-        if self._potential is not None:  # the env's gamma Phi(s') - Phi(s), in the same float64 operations
-            phi0, phi1 = self._potential[key], self._potential[seg * self._hw + self._pos]
-            rewards = rewards + shaping_term(self._mu, self.gamma, phi0, phi1, terminated)
-        self._reached = advance
-        self._loop_done = loop_done
-        self._terminated = terminated
+        # (key, a) fancy indexing inside: negative or too large actions wrap or raise as moves[int(action)] does.
+        move = transition(self.tables, self._lut, self._mu, seg, self._pos, self._winding, self._steps + 1, a)
+        self._pos, self._winding, self._steps = move.pos, move.winding, self._steps + 1
+        self._reached, self._loop_done, self._terminated = move.advance, move.loop_completed, move.terminated
+        rewards, terminated, truncated, loop_done = move.reward, move.terminated, move.truncated, move.loop_completed
         ended = terminated | truncated
         self.ended = np.flatnonzero(ended).tolist() if ended.any() else []
         obs = self._obs[seg * self._hw + self._pos]
