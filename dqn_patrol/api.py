@@ -74,33 +74,31 @@ def path_line(cfg: Config, obs_dim: int, n_actions: int) -> str:
     return f"learning step: {path} path ({why})"
 
 
-def loiter_threshold(cfg: Config) -> tuple[float, float]:
-    """(:func:`dqn_patrol.env.reward.loiter_threshold` for the run's map, k): k the median steps between targets."""
-    import numpy as np
+def budget_note(cfg: Config) -> str | None:
+    """A word before a run that stops at its first greedy loop, when the optimal policy never completes one.
 
-    from dqn_patrol.env.reward import loiter_threshold as threshold
+    The optimum is exact (value iteration of the env's MDP, :mod:`dqn_patrol.optimum`, tens of milliseconds on
+    ring30), at the run's constant mu; a mu schedule ends at 0, whose optimum completes the loop.
+    """
+    from dqn_patrol.optimum import describe, summary
     from dqn_patrol.run.loop import make_env
 
-    k = float(np.median(np.diff([0, *make_env(cfg).route.targets])))
-    return threshold(cfg.agent.gamma, k), k
-
-
-def budget_note(cfg: Config) -> str | None:
-    """A word before a run that is expected to use its whole budget: a bonus large enough to make loitering pay."""
     t, v = cfg.train, cfg.variant
-    if v.mu_switch_step is not None or cfg.reward.shaping != "none" or not t.stop_on_loop or v.mu <= 0:
+    if v.mu_switch_step is not None or not t.stop_on_loop or not 0.0 < cfg.agent.gamma < 1.0:
         return None
-    threshold, k = loiter_threshold(cfg)
-    if v.mu <= threshold:
+    env = make_env(cfg)
+    patrol, seconds = describe(env, v.mu)
+    if patrol.completed:
         return None
     steps = t.max_episodes * cfg.env.max_episode_steps
     budget = f"train.max_env_steps={t.max_env_steps}" if t.max_env_steps else f"train.max_episodes={t.max_episodes}"
     cap = "" if t.max_env_steps else f" (up to {steps:,} env steps; train.max_env_steps=N caps it)"
     return (
-        f"note: mu = {v.mu:g} > (1 - gamma) gamma^(k-1) = {threshold:.3g} (k = {k:g} steps between targets): "
-        f"loitering on safe cells pays more than the targets, so fewer greedy patrols complete the loop (none in "
-        f"the study at mu >= 1 - gamma = {1 - cfg.agent.gamma:.3g}) and this run may use its whole budget, "
-        f"{budget}{cap}"
+        f"note: at mu = {v.mu:g}, gamma = {cfg.agent.gamma:g} the optimal policy (exact value iteration, "
+        f"{1000 * seconds:.0f} ms)\n  {summary(patrol, env.num_segments)}:\n"
+        f"  an agent that learns it never completes the loop, so this run may use its whole budget,\n"
+        f"  {budget}{cap}.\n"
+        f"  python -m dqn_patrol.optimum with this run's overrides prints the optimum and mu*(gamma)."
     )
 
 

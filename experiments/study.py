@@ -36,7 +36,6 @@ from typing import Any
 import numpy as np
 
 from dqn_patrol.analysis.figures import save_figure
-from dqn_patrol.env.reward import loiter_threshold
 
 ROOT = Path(__file__).resolve().parent.parent
 OUT = ROOT / "experiments" / "study"
@@ -49,6 +48,16 @@ PAPER_LOSS_RATIO = 0.040 / 0.030  # Table 2: loss at convergence, mu = 0.5 over 
 # them a value of part A's grid, chosen and committed (with the prediction) before any of them ran.
 F_GRID = ((0.9, (0.055, 0.065, 0.07)), (0.95, (0.03, 0.035, 0.045)))
 PARTS = "ABCDEF"
+
+
+def loiter_threshold(gamma: float, k: float) -> float:
+    """Part A's refined threshold (1 - gamma) gamma^(k-1), k the steps to a target along cells that pay no bonus.
+
+    Kept for the report of the prediction that part F tested (and refuted). It never described the optimum: the
+    exact solver (``python -m dqn_patrol.optimum``) finds the optimal policy stops reaching targets at mu = 1 - gamma,
+    since the optimal path runs along the safe middle lane and steps onto the target from it.
+    """
+    return (1.0 - gamma) * gamma ** (k - 1.0)
 
 
 @dataclass(frozen=True)

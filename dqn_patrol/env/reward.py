@@ -42,15 +42,6 @@ def bonus_mask(grid: np.ndarray) -> np.ndarray:
     return ~blocked
 
 
-def loiter_threshold(gamma: float, k: float) -> float:
-    """The mu above which loitering on bonus cells beats heading for a target k steps away: (1 - gamma) gamma^(k-1).
-
-    Staying on bonus cells forever is worth mu / (1 - gamma); the target's +1, k steps away along route cells that
-    touch the core and so pay no bonus, is worth about gamma^(k-1).
-    """
-    return (1.0 - gamma) * gamma ** (k - 1.0)
-
-
 def walking_distance(grid: np.ndarray, target: tuple[int, int], moves: Sequence[tuple[int, int]]) -> np.ndarray:
     """(H, W) float64: the fewest moves from each free cell to ``target`` on ``grid`` (inf where unreachable).
 

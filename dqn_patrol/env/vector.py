@@ -101,6 +101,7 @@ def step_tables(env: PatrolRingEnv, observations: bool = False) -> StepTables:
     obs = np.zeros((n_seg * hw, scratch.obs_dim), dtype=np.float32) if observations else None
     potential = np.zeros(n_seg * hw) if scratch.shaping != "none" else None  # Phi / mu, the env's
     hole = scratch.route.hole
+    previous: np.ndarray | None = None
     for s in range(n_seg):
         if s:
             scratch._advance_segment()
@@ -110,18 +111,39 @@ def step_tables(env: PatrolRingEnv, observations: bool = False) -> StepTables:
         start[s], target[s] = sr * w + sc, tr * w + tc
         if potential is not None and scratch._potential is not None:
             potential[s * hw : (s + 1) * hw] = scratch._potential.ravel()
-        for r, c in np.argwhere(grid == 0).tolist():  # the cells a robot can stand on in segment s
-            key = s * hw + r * w + c
-            if obs is not None:
+        free = np.argwhere(grid == 0).tolist()  # the cells a robot can stand on in segment s
+        if obs is not None:
+            for r, c in free:
                 scratch._place((r, c))
-                obs[key] = scratch.observe()
+                obs[s * hw + r * w + c] = scratch.observe()
+        if previous is None:
+            todo = free
+        else:
+            # A move reads the cells one step round its source (legal_move) and its case the bonus of its
+            # destination, which reads the cells one step round that: a cell the segment blocked changes only the
+            # moves of cells within two steps of it. The others are the previous segment's, shifted by one segment.
+            rows = slice(s * hw, (s + 1) * hw)
+            nxt_table[rows], cross[rows], code[rows] = (x[(s - 1) * hw : s * hw] for x in (nxt_table, cross, code))
+            changed = np.pad(grid != previous, 2)
+            near = np.zeros_like(grid, dtype=bool)
+            for dr in range(5):
+                for dc in range(5):
+                    near |= changed[dr : dr + h, dc : dc + w]
+            near_free = near & (grid == 0)
+            todo = np.argwhere(near_free).tolist()
+            gone = np.flatnonzero((near & (grid != 0)).ravel()) + s * hw  # cells that became obstacles: no moves
+            nxt_table[gone], cross[gone], code[gone] = -1, 0, COLLISION
+        for r, c in todo:
+            key = s * hw + r * w + c
             for a, move in enumerate(scratch.moves):
                 nxt = legal_move(grid, (r, c), move)
                 if nxt is None:
+                    nxt_table[key, a], cross[key, a], code[key, a] = -1, 0, COLLISION
                     continue
                 nxt_table[key, a] = nxt[0] * w + nxt[1]
                 cross[key, a] = crossing((r, c), nxt, hole)
                 code[key, a] = move_case(False, bool(bonus[nxt]))
+        previous = grid.copy()
     return StepTables(
         grids, blockeds, start, target, nxt_table, cross, code, potential, obs, w, hw, n_seg - 1,
         scratch.max_episode_steps, scratch.shaping, scratch.gamma,
