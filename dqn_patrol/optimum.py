@@ -151,6 +151,7 @@ def build_model(env: PatrolRingEnv, horizon: int | None = None, tol: float = TOL
 
     ``horizon`` is the finite horizon the model will be solved for, if any (it sets the winding bound).
     """
+    _check_gamma(env.gamma, horizon)
     t = step_tables(env)
     gamma, n_seg, hw, last = env.gamma, env.num_segments, t.hw, t.last
     route = env.route
@@ -202,6 +203,11 @@ def build_model(env: PatrolRingEnv, horizon: int | None = None, tol: float = TOL
     )  # fmt: skip
 
 
+def _check_gamma(gamma: float, horizon: int | None) -> None:
+    if horizon is None and not gamma < 1.0:
+        raise ValueError(f"agent.gamma={gamma}: the discounted optimum needs gamma < 1 (or a finite horizon)")
+
+
 # ------------------------------------------------------------------------------------------------ solving
 
 
@@ -223,8 +229,7 @@ def solve(
         v0: a start for the infinite-horizon iteration (any V converges; a near one sooner).
     """
     gamma = model.gamma
-    if horizon is None and not gamma < 1.0:
-        raise ValueError(f"agent.gamma={gamma}: the discounted optimum needs gamma < 1 (or a finite horizon)")
+    _check_gamma(gamma, horizon)
     mus = np.broadcast_to(np.asarray(mu, dtype=np.float64), (model.num_segments,)).copy()
     reward = model.reward0 + mus[model.segment] * model.reward1
     cont = np.where(model.terminal, 0.0, gamma)

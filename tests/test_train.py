@@ -98,18 +98,19 @@ def test_variants_set_mu_and_the_switch():
 def test_a_run_likely_to_use_its_whole_budget_says_so():
     from dqn_patrol.train import budget_note
 
-    # ring30: targets 6 steps apart (median), so loitering pays above (1 - 0.9) 0.9^5 = 0.059 (the study's part A)
+    # ring30 at gamma 0.9: the exact optimum stops reaching targets at mu = 1 - gamma = 0.1 (tests/test_optimum.py)
     note = budget_note(compose_config(["mu=0.5"]))
-    assert note and "mu = 0.5 > (1 - gamma) gamma^(k-1) = 0.059 (k = 6" in note and "up to 2,000,000" in note
-    assert "none in the study at mu >= 1 - gamma = 0.1)" in note
-    assert budget_note(compose_config(["mu=0.08"]))  # 0/20 in the study
+    assert note and "at mu = 0.5, gamma = 0.9 the optimal policy (exact value iteration" in note
+    assert "loiters on a cycle of cells in segment 0" in note and "up to 2,000,000" in note
+    assert all(len(line) < 100 for line in note.splitlines())
+    assert budget_note(compose_config(["mu=0.11"]))  # just above 1 - gamma
     assert "train.max_env_steps=5000" in (budget_note(compose_config(["mu=0.5", "train.max_env_steps=5000"])) or "")
     for quiet in (
         [],  # changeable: a schedule
         ["mu=0"],
-        ["mu=0.05"],  # below the threshold
+        ["mu=0.09"],  # below 1 - gamma: the optimal patrol completes the loop
         ["mu=0.5", "train.stop_on_loop=false"],
-        ["mu=0.5", "reward.shaping=progress"],  # a potential, not a bonus: 20/20 in the study
+        ["mu=0.5", "reward.shaping=progress"],  # a potential, not a bonus: the optimum is mu = 0's
     ):
         assert budget_note(compose_config(quiet)) is None, quiet
 
