@@ -471,14 +471,14 @@ def report(overrides: list[str], png: Path | None = None) -> list[str]:
     if finite.size:
         lo, hi = float(finite.min()), float(finite.max())
         span = f"{lo:.4f}" if hi - lo < 2 * MU_TOL else f"{lo:.4f} to {hi:.4f}"
-        lines.append(
-            f"mu*(gamma) = {span} (1 - gamma = {1 - gamma:.4f}): above it the optimal policy loiters on safe "
-            f"cells instead of reaching the target (bisection to {MU_TOL:g}, {bisect_s:.2f} s)"
-        )
-    lines.append(
-        f"V*: the discounted return of a segment's episode without the step cap; V{cap}: within "
-        f"env.max_episode_steps={cap} steps (finite horizon)"
-    )
+        lines += [
+            f"mu*(gamma) = {span} (1 - gamma = {1 - gamma:.4f}): above it the optimal policy loiters",
+            f"  instead of reaching the target (bisection to {MU_TOL:g} on every segment, {bisect_s:.2f} s)",
+        ]
+    lines += [
+        "V*: the discounted return of a segment's episode without the step cap (the ground truth);",
+        f"V{cap}: the best within env.max_episode_steps={cap} steps (finite horizon, a plan that sees the time)",
+    ]
     if png is not None:
         from dqn_patrol.render import draw_route
 

@@ -203,3 +203,18 @@ def test_a_bad_command_line_is_one_line_and_exit_2(argv, message, capsys):
     assert stop.value.code == 2
     err = capsys.readouterr().err
     assert err.startswith(message) and err.count("\n") == 1, err
+
+
+def test_the_solver_imports_neither_hydra_nor_omegaconf():
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    code = (
+        "import sys, dqn_patrol.optimum\n"
+        "print(sorted(m for m in sys.modules if m.split('.')[0] in ('hydra', 'omegaconf')))"
+    )
+    root = Path(optimum.__file__).parent.parent
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=False, cwd=root)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.strip() == "[]", proc.stdout

@@ -19,8 +19,8 @@ max_failure_rate: 1.0
 sampler:
   seed: 0
 params:
-  # A constant mu (eq. 7). The loitering threshold (1 - gamma) gamma^(k-1) is about 0.06 at gamma = 0.9
-  # (docs/reproduction.md): the range spans both sides of it.
+  # A constant mu (eq. 7). The exact optimum stops reaching targets at mu = 1 - gamma = 0.1 at gamma = 0.9
+  # (python -m dqn_patrol.optimum): the range spans both sides of it.
   mu: interval(0.0, 0.2)
   agent.lr: tag(log, interval(0.001, 0.1))
   agent.replace_target_iter: choice(50, 100, 200, 400)
