@@ -7,7 +7,7 @@ SEEDS    ?= 20
 LAUNCHER ?= joblib
 BATCHED  ?= 1
 
-.PHONY: install train test test-all test-tune test-slurm test-ray slurm-up slurm-down ray-up ray-down lint tensorboard table2 extensions study tune faults bench clean
+.PHONY: install train test test-all test-tune test-slurm test-ray slurm-up slurm-down ray-up ray-down lint tensorboard table2 extensions study classic tune faults bench clean
 
 install: $(STAMP)
 
@@ -67,6 +67,15 @@ extensions: install
 STUDY_ARGS ?=
 study: install
 	$(PY) -m experiments.study $(STUDY_ARGS)
+
+# The DQN on classic control against RL Zoo's and CleanRL's figures (experiments/classic.py): every conf/zoo/
+# preset x dqn, rainbow_lite, rainbow, 20 seeds a cell, two cells at a time; restartable. The `classic` extra
+# (Box2D for LunarLander, pygame for --gif) is installed here. CLASSIC_ARGS="--seeds 2 --presets cartpole
+# --algos dqn" is a smoke run (its report goes beside its runs).
+CLASSIC_ARGS ?=
+classic: install
+	$(PY) -m pip install -q -e '.[dev,classic]'
+	$(PY) -m experiments.classic $(CLASSIC_ARGS)
 
 # Hyperparameter tuning with Optuna (the `tune` extra, installed here): TPE over conf/hydra/sweeper/tune.yaml's
 # search space, TUNE_TRIALS trials of TUNE_SEEDS batched seeds, then the best and the defaults on held-out seeds

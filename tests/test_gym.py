@@ -68,21 +68,38 @@ def test_a_cartpole_run_resumes_exactly(tmp_path, kill_at):
         assert sorted(points) == sorted(raw_points(tmp_path / "ref" / d)) and len(points) == len(set(points))
 
 
-def test_an_env_is_rebuilt_from_its_episode_start_and_actions():
-    env = GymSeedEnv("Acrobot-v1", seed=7)
+def has_box2d() -> bool:
+    try:
+        import Box2D  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+@pytest.mark.parametrize(
+    "env_id",
+    [
+        "Acrobot-v1",
+        "MountainCar-v0",
+        pytest.param("LunarLander-v3", marks=pytest.mark.skipif(not has_box2d(), reason="make classic installs Box2D")),
+    ],
+)
+def test_an_env_is_rebuilt_from_its_episode_start_and_actions(env_id):
+    env = GymSeedEnv(env_id, seed=7)
     env.reset()
     rng = np.random.default_rng(0)
+    n = env.n_actions
     for _ in range(3):  # a later episode starts from np_random's state, not from the seed
         while True:
-            *_, terminated, truncated = env.step(int(rng.integers(3)))
+            *_, terminated, truncated = env.step(int(rng.integers(n)))
             if terminated or truncated or env.steps == 40:
                 break
         if env.steps < 40:
             env.reset()
     env.reset()
     for _ in range(25):
-        env.step(int(rng.integers(3)))
-    copy = GymSeedEnv("Acrobot-v1", seed=7)
+        env.step(int(rng.integers(n)))
+    copy = GymSeedEnv(env_id, seed=7)
     copy.load_state_dict(env.state_dict())
     assert np.array_equal(copy.obs, env.obs) and copy.steps == env.steps == 25
     for a in (0, 2, 1, 1, 0):  # and it goes on as the original does
@@ -90,7 +107,7 @@ def test_an_env_is_rebuilt_from_its_episode_start_and_actions():
     state = env.state_dict()
     state["obs"] = state["obs"] + 1.0
     with pytest.raises(ValueError, match="did not replay"):
-        GymSeedEnv("Acrobot-v1", seed=7).load_state_dict(state)
+        GymSeedEnv(env_id, seed=7).load_state_dict(state)
 
 
 def test_greedy_evaluation_episodes_are_a_function_of_the_policy_alone():

@@ -1,0 +1,51 @@
+"""make classic's report: per cell the IQM with its interval, the solved share and the goal, from the runs."""
+
+from __future__ import annotations
+
+import csv
+import json
+
+import numpy as np
+import pytest
+
+from dqn_patrol.analysis.stats import iqm, stratified_bootstrap_ci
+from experiments.classic import Cell, main, read_peers, report
+
+BEST = [500.0, 480.0, 320.0, 500.0]
+FINAL = [200.0, 480.0, 100.0, 500.0]
+
+
+def fake_runs(root, cell: Cell) -> None:
+    from torch.utils.tensorboard import SummaryWriter
+
+    for s, (best, final) in enumerate(zip(BEST, FINAL, strict=True)):
+        d = cell.run_dir(root) / f"seed{s}"
+        d.mkdir(parents=True)
+        m = {"env_id": "CartPole-v1", "seed": s, "best_score": best, "final_score": final, "env_steps": 50000}
+        (d / "metrics.json").write_text(json.dumps(m))
+        w = SummaryWriter(str(d / "tb"))
+        for x, v in ((2500, 20.0 + s), (5000, best)):
+            w.add_scalar("eval/return", v, x)
+        w.close()
+
+
+def test_the_report_computes_each_cell_from_its_runs(tmp_path):
+    cell = Cell("cartpole", "dqn")
+    fake_runs(tmp_path / "runs", cell)
+    text = report([cell, Cell("acrobot", "dqn")], 4, tmp_path / "runs", tmp_path / "out", {"cartpole/dqn": 12.0})
+    point, ci = stratified_bootstrap_ci([np.array(BEST)], iqm)
+    assert ci is not None and f"| dqn | 4 | {point:.1f} [{ci[0]:.1f}, {ci[1]:.1f}] |" in text
+    assert "| 3/4 |" in text  # best scores >= CartPole's reward_threshold 475
+    assert "| 2/4 |" in text  # final ones
+    zoo = float(read_peers()["CartPole-v1"]["rl_zoo"])
+    assert f"against RL Zoo's {zoo:g}: {'met' if ci[1] >= zoo else 'missed'}" in text
+    assert "Not run yet: acrobot/dqn." in text
+    with (tmp_path / "out" / "runs.csv").open() as f:
+        rows = list(csv.DictReader(f))
+    assert [float(r["best_score"]) for r in rows] == BEST
+    assert (tmp_path / "out" / "curves.png").stat().st_size > 0
+
+
+def test_bad_arguments_are_one_line(capsys):
+    with pytest.raises(SystemExit, match="unknown pong"):
+        main(["--presets", "pong", "--report-only"])
