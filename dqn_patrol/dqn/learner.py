@@ -48,6 +48,7 @@ NUMPY, TORCH = "numpy", "torch"  # the two forms of dL/dtheta
 class LearnResult(NamedTuple):
     losses: np.ndarray  # (K,) L_k of eq. (5)
     td_errors: np.ndarray  # (K, B) Q(s_j, a_j) - y_j, or C51's cross-entropy: what prioritized replay ranks by
+    q_taken: np.ndarray  # (K,) the mean of Q(s_j, a_j; theta) over the minibatch (TensorBoard's train/q_mean)
 
 
 @contextmanager
@@ -224,16 +225,16 @@ class Learner:
         if self.network.noise_size:  # NoisyNet: new noise for this step, as Rainbow resamples it
             self.noise, self.target_noise = self._draw_noise(), self._draw_noise()
         # A diverging network overflows here: the training loop runs under np.errstate and reports the loss.
-        losses, errors = (self._numpy_gradient if self.path == NUMPY else self._torch_gradient)(batch, weights)
+        losses, errors, q_taken = (self._numpy_gradient if self.path == NUMPY else self._torch_gradient)(batch, weights)
         if a.max_grad_norm is not None:
             clip_grad_norm(self.grad_views, a.max_grad_norm)
         self.optimizer.step(self.params, self.grads)  # eq. (6)
         if a.tau is not None:
             self.target.lerp_(self.params, a.tau)  # theta^- <- theta^- + tau (theta - theta^-)
         self.learn_steps += 1
-        return LearnResult(losses, errors)
+        return LearnResult(losses, errors, q_taken)
 
-    def _torch_gradient(self, batch: Batch, weights: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+    def _torch_gradient(self, batch: Batch, weights: np.ndarray | None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """dL/dtheta into ``self.grads`` by torch.autograd: the reference form of every option."""
         a, net = self.cfg, self.network
         obs, actions, rewards, next_obs, terminated, discounts = (self._t(x) for x in batch)
@@ -268,9 +269,10 @@ class Learner:
         grads = torch.autograd.grad(losses.sum(), list(theta.values()))  # agent k's loss reads only its rows
         for view, grad in zip(self.grad_views.values(), grads, strict=True):
             view.copy_(grad)
-        return losses.detach().cpu().numpy(), ranked.detach().cpu().numpy()
+        q_taken = (taken[..., 0] if net.atoms == 1 else (taken.softmax(dim=-1) * self.support).sum(dim=-1)).mean(dim=1)
+        return losses.detach().cpu().numpy(), ranked.detach().cpu().numpy(), q_taken.detach().cpu().numpy()
 
-    def _numpy_gradient(self, batch: Batch, weights: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+    def _numpy_gradient(self, batch: Batch, weights: np.ndarray | None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """dL/dtheta into ``self.grads`` by hand (dense layers, scalar head): the fast path."""
         a, d = self.cfg, self.network.dueling
         next_q = q_values(self.target_layers, batch.next_obs, d)
@@ -281,12 +283,13 @@ class Learner:
         q = hs[-1]
         k, b = batch.actions.shape
         agent, j = np.arange(k)[:, None], np.arange(b)[None, :]
-        error = q[agent, j, batch.actions] - y  # Q(s_j, a_j; theta) - y_j
+        taken = q[agent, j, batch.actions]
+        error = taken - y  # Q(s_j, a_j; theta) - y_j
         losses, grad = td_loss(error, a.loss, a.huber_delta, weights)  # eq. (5)
         dq = np.zeros_like(q)
         dq[agent, j, batch.actions] = grad  # dL/dQ: only the action taken
         backward(self.eval_layers, hs, dq, self.grad_layers, d)
-        return losses, error
+        return losses, error, taken.mean(axis=1)
 
     def sync_target(self) -> None:
         self.target.copy_(self.params)

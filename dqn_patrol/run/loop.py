@@ -107,6 +107,7 @@ class Training(Session):
         self.learner = Learner(cfg.agent, self.obs_dim, self.n_actions, seeds, noise_rngs, cfg.device)
         self.active: list[Seed] = []  # the seeds training, in learner / env row order
         self.env_steps = 0
+        self._rate_mark = (0.0, 0)  # (wall time, env steps) at the last rate point; the loop's start first
         self.envs: PatrolRingVectorEnv | SingleEnvRows | GymRows
 
     def seed_state(self, row: int, seed: Seed, *, finished: bool) -> dict[str, Any]:
@@ -140,6 +141,7 @@ class Training(Session):
         obs = envs.observe()
         returns = np.array([s.progress.episode_return for s in self.active])  # each seed's episode return so far
         self._start_clock(fresh)
+        self._rate_mark = (time.perf_counter(), self.env_steps)
         while self.active:
             seeds = self.active
             cols = np.array([s.column for s in seeds])
@@ -189,13 +191,17 @@ class Training(Session):
                         if not np.isfinite(losses).all():
                             stops.update(dict.fromkeys(np.flatnonzero(~np.isfinite(losses)).tolist(), DIVERGED))
                         steps = self.learner.learn_steps
+                        rate = self._rate() if steps % t.log_stats_every == 0 else None
                         new_mu = mu_at(steps, cfg.variant.mu, cfg.variant.mu_switch_step)
                         if new_mu != mu:
                             mu = envs.mu = new_mu
                         segments = envs.segment.tolist() if self.patrol else [None] * len(seeds)
-                        for seed, loss, segment in zip(seeds, losses.tolist(), segments, strict=True):
+                        q_taken = result.q_taken.tolist()
+                        for seed, loss, segment, q in zip(seeds, losses.tolist(), segments, q_taken, strict=True):
                             seed.progress.losses.append(loss)
-                            log_learn(seed.writer, seed.progress, loss, steps, cfg, mu, segment, eps, self.env_steps)
+                            log_learn(
+                                seed.writer, seed.progress, loss, steps, cfg, mu, segment, eps, self.env_steps, q, rate
+                            )
                 obs = next_obs  # s_t <- s_{t+1}
                 # The seeds whose episode ended at this step (a terminal or the step cap): the greedy check
                 # (docs/reproduction.md, Stopping) and a stop, or the next episode's s_1.
@@ -234,6 +240,13 @@ class Training(Session):
             keep = [j for j in range(len(seeds)) if j not in stops]
             obs, returns = obs[keep], returns[keep]
             self._pause(stops)  # write the seeds that stopped; a checkpoint; an interruption
+
+    def _rate(self) -> float:
+        """Env steps per wall second since the last call, or since this process's loop began (each seed's own
+        steps: a batch of K takes K times as many), for TensorBoard's train/env_steps_per_s."""
+        now, (then, steps) = time.perf_counter(), self._rate_mark
+        self._rate_mark = (now, self.env_steps)
+        return (self.env_steps - steps) / max(now - then, 1e-9)
 
     def score(self, row: int) -> Score:
         """The greedy policy of batch row ``row`` now: one patrol, or ``train.eval_episodes`` episodes."""

@@ -22,7 +22,7 @@ FINAL_LOSS_WINDOW = 100  # learning steps averaged for final_loss (Table 2's "lo
 
 def empty_window() -> dict[str, float]:
     """Sums over one TensorBoard logging window: loss and its count, episode returns, lengths and count."""
-    return {"loss": 0.0, "n": 0, "ret": 0.0, "len": 0, "eps": 0}
+    return {"loss": 0.0, "n": 0, "ret": 0.0, "len": 0, "eps": 0, "q": 0.0}
 
 
 @dataclass
@@ -101,16 +101,21 @@ def log_learn(
     segment: int | None,
     greedy: float,
     x: int,
+    q_taken: float = 0.0,
+    steps_per_s: float | None = None,
 ) -> None:
     """TensorBoard at x = the env step (``x``): the mean loss every ``train.log_every`` learning steps (``step``),
     the episodes' means and the schedule every ``train.log_stats_every`` (mu and the segment on the patrol env,
-    ``segment`` None elsewhere)."""
+    ``segment`` None elsewhere), the mean Q of the sampled actions beside the loss, and the env steps per
+    wall second (``steps_per_s``) where the loop has a figure."""
     w, t = p.window, cfg.train
     w["loss"] += loss
+    w["q"] = w.get("q", 0.0) + q_taken
     w["n"] += 1
     if step % t.log_every == 0:
         writer.add_scalar("train/loss", w["loss"] / w["n"], x)
-        w["loss"], w["n"] = 0.0, 0
+        writer.add_scalar("train/q_mean", w["q"] / w["n"], x)
+        w["loss"], w["n"], w["q"] = 0.0, 0, 0.0
     if step % t.log_stats_every == 0:
         if w["eps"]:
             writer.add_scalar("train/episode_reward", w["ret"] / w["eps"], x)
@@ -121,6 +126,8 @@ def log_learn(
             writer.add_scalar("train/segment", segment, x)
         writer.add_scalar("train/episode", p.episode, x)
         writer.add_scalar("train/learning_steps", step, x)
+        if steps_per_s is not None:
+            writer.add_scalar("train/env_steps_per_s", steps_per_s, x)
         w["ret"], w["len"], w["eps"] = 0.0, 0, 0
 
 
