@@ -153,9 +153,9 @@ def train(overrides: Sequence[str] = (), run_dir: str | Path | None = None, prog
     handler = logging.FileHandler(path / "train.log")  # what the CLI's train.log holds, also from here
     handler.setFormatter(logging.Formatter("[%(asctime)s] %(message)s"))
     handlers: list[logging.Handler] = [handler]
-    if not logging.getLogger().handlers:  # logging not configured: warnings on stderr too, as the CLI shows them
-        console = logging.StreamHandler(sys.stderr)
-        console.setLevel(logging.WARNING)
+    if not logging.getLogger().handlers:  # logging not configured: the start and end lines and the warnings on
+        console = logging.StreamHandler(sys.stderr)  # stderr, as the CLI shows them (configure logging to change it)
+        console.setLevel(logging.INFO)
         console.setFormatter(logging.Formatter("%(message)s"))
         handlers.append(console)
     level = log.level

@@ -142,6 +142,9 @@ def test_python_api_in_a_fresh_interpreter(tmp_path):
     proc = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True)
     assert proc.returncode == 0, proc.stderr
     assert proc.stdout.split() == ["600", "True", "1"]
+    lines = proc.stderr.splitlines()  # the CLI's start and end lines, through logging (nothing configured it)
+    assert lines[0].startswith("dqn: constant mu = 0, seed 0, ring30") and "runs/quick" in lines[0]
+    assert any(line.startswith("dqn seed 0: greedy patrol ") for line in lines)
 
 
 def test_mu_0_5_and_variant_mu05_are_one_run(tmp_path):

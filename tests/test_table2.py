@@ -181,7 +181,10 @@ def test_aggregation_of_a_fake_sweep(fake_sweep: Path, tmp_path: Path):
     # their end, 1200) over dqn (1200, 1200, and one censored at 1200) = 1; n = 2 / 3, unpaired; too few runs.
     claim_b = next(line for line in md.splitlines() if line.startswith("| (b) "))
     assert "1800 / 2600 = 0.69" in claim_b and " | 1 | [1, 1] | 2 / 3 | no | unpaired" in claim_b
-    assert claim_b.endswith("| not supported | n/a |") and "Too few runs for some intervals" in md
+    assert (
+        claim_b.endswith("| too few seeds for a verdict (n = 2 < 5) | n/a |")
+        and "Too few runs for some intervals" in md
+    )
     # claim (a) pairs changeable's seeds with mu1e6's: mu1e6 has no finished run, so no pair and no verdict.
     claim_a = next(line for line in md.splitlines() if line.startswith("| (a) "))
     assert " | 0 pairs | " in claim_a and claim_a.endswith("| inconclusive (too few runs) | n/a |")
@@ -190,7 +193,8 @@ def test_aggregation_of_a_fake_sweep(fake_sweep: Path, tmp_path: Path):
     assert "0/2" in claim_d2 and "2/3" in claim_d2 and "p = 0.4" in claim_d2
     # claim (d): final loss mu05 / dqn = 0.05 / 0.01 = 5, and every resample agrees: supported.
     claim_d = next(line for line in md.splitlines() if line.startswith("| (d) "))
-    assert " | 5 | [4, 6] | " in claim_d and claim_d.endswith("| supported | 2 |")  # no spread: the fewest seeds
+    # no spread: every resample agrees, but 2 seeds get no verdict
+    assert " | 5 | [4, 6] | " in claim_d and claim_d.endswith("| too few seeds for a verdict (n = 2 < 5) | 2 |")
 
 
 def test_cli_exits_1_with_one_line_when_no_job_finished(tmp_path: Path):

@@ -28,6 +28,8 @@ from dqn_patrol.analysis.stats import (
     stratified_bootstrap_ci,
 )
 
+MIN_SEEDS = 5  # an arm with fewer runs gets no verdict: a bootstrap of 2-4 runs resamples a handful of sets
+
 
 def verdict(ci: tuple[float, float] | None, claimed: float | None, direction: str) -> str:
     """Supported when the interval excludes 1 on the claimed side; not supported when it lies on the other side
@@ -57,9 +59,12 @@ class Claim:
     test: str = "ratio of means, unpaired percentile bootstrap"
     warning: str | None = None
     needed: int | None = None  # seeds per arm (pairs) to find the measured effect, 80% power (stats.seeds_for_power)
+    arm_sizes: tuple[int, ...] = ()  # runs in each arm (pairs: one arm); below MIN_SEEDS, no verdict
 
     @property
     def verdict(self) -> str:
+        if self.arm_sizes and min(self.arm_sizes) < MIN_SEEDS:
+            return f"too few seeds for a verdict (n = {min(self.arm_sizes)} < {MIN_SEEDS})"
         return verdict(self.ci, self.claimed, self.direction)
 
 
@@ -105,6 +110,7 @@ def claims(jobs: Sequence[Job], resamples: int, seed: int) -> list[Claim]:
             direction,
             warning=few(num, den),
             needed=seeds_for_power(den, num, paired=False),
+            arm_sizes=(len(num), len(den)),
         )
 
     def few(*arms: ArrayLike) -> str | None:
@@ -140,6 +146,7 @@ def claims(jobs: Sequence[Job], resamples: int, seed: int) -> list[Claim]:
                 test,
                 few(x, y),
                 seeds_for_power(x, y, paired=True),
+                (len(seeds),),
             )
         x, y = np.array(list(a.values())), np.array(list(b.values()))
         if len(x) == 0 or len(y) == 0:
@@ -150,7 +157,7 @@ def claims(jobs: Sequence[Job], resamples: int, seed: int) -> list[Claim]:
         test = f"unpaired: stratified bootstrap of each group's runs{note}"
         return Claim(
             label, paper, op, ratio, ci, f"{len(y)} / {len(x)}", claimed, "<", test, few(x, y),
-            seeds_for_power(x, y, paired=False),
+            seeds_for_power(x, y, paired=False), (len(y), len(x)),
         )  # fmt: skip
 
     def completion_claim() -> Claim:
@@ -181,6 +188,7 @@ def claims(jobs: Sequence[Job], resamples: int, seed: int) -> list[Claim]:
             test,
             few(num, den),
             seeds_for_power_proportions(k2, n2, k1, n1),
+            (n1, n2),
         )
 
     common, horizon = mean_loss_common_horizon(jobs, ["mu05", "dqn"])
