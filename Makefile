@@ -7,7 +7,7 @@ SEEDS    ?= 20
 LAUNCHER ?= joblib
 BATCHED  ?= 1
 
-.PHONY: install train test test-all test-tune test-slurm test-ray slurm-up slurm-down ray-up ray-down lint tensorboard table2 extensions study classic tune faults bench clean
+.PHONY: install train test test-all test-tune test-slurm test-ray slurm-up slurm-down ray-up ray-down lint tensorboard table2 extensions study classic pretrained tune faults bench clean
 
 install: $(STAMP)
 
@@ -67,6 +67,14 @@ extensions: install
 STUDY_ARGS ?=
 study: install
 	$(PY) -m experiments.study $(STUDY_ARGS)
+
+# The committed pretrained agent: the paper's changeable-mu DQN on ring30, seed 0, trained to its first greedy
+# loop; only what evaluate reads is kept (python -m dqn_patrol.evaluate pretrained/changeable_ring30 --gif).
+PRETRAINED := pretrained/changeable_ring30
+pretrained: install
+	rm -rf $(PRETRAINED)
+	$(PY) -m dqn_patrol.train train.progress=false hydra.run.dir=$(PRETRAINED)
+	rm -rf $(PRETRAINED)/.hydra $(PRETRAINED)/.lock $(PRETRAINED)/tb $(PRETRAINED)/train.log
 
 # The DQN on classic control against RL Zoo's and CleanRL's figures (experiments/classic.py): every conf/zoo/
 # preset x dqn, rainbow_lite, rainbow, 20 seeds a cell, two cells at a time; restartable. The `classic` extra
