@@ -150,6 +150,23 @@ def test_the_cli_trains_a_gymnasium_env_and_evaluates_it(tmp_path):
     assert summary["episodes"] == 5 and summary["mean_return"] == m["final_score"]  # the run's own score episodes
     low, high = summary["mean_return_ci95"]
     assert low <= summary["mean_return"] <= high
+    gif = subprocess.run(
+        [PYTHON, "-m", "dqn_patrol.evaluate", str(run), "--episodes", "1", "--gif"],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+    )
+    try:
+        import pygame  # noqa: F401
+    except ImportError:  # classic control draws with pygame (the classic extra): without it, one line
+        assert gif.returncode == 2 and "Traceback" not in gif.stderr and "--gif: CartPole-v1" in gif.stderr
+    else:
+        from PIL import Image
+
+        assert gif.returncode == 0, gif.stderr
+        with Image.open(run / "episode.gif") as image:
+            # one frame a step (Pillow merges a frame identical to the one before it into that one)
+            assert 2 <= image.n_frames <= min(json.loads(gif.stdout)["max_return"] + 1, 300)
 
 
 @pytest.mark.parametrize(
