@@ -7,7 +7,11 @@ Importing the package registers the Gymnasium environment ``dqn_patrol/PatrolRin
 
 from typing import Any
 
-from gymnasium.envs.registration import register, registry
+from dqn_patrol.startup import install
+
+install()  # before the slow imports: a Ctrl-C while a CLI starts is one line and exit 130
+
+from gymnasium.envs.registration import register, registry  # noqa: E402
 
 __version__ = "0.1.0"
 

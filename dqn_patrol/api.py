@@ -8,6 +8,7 @@ with the CLI's one-line message.
 from __future__ import annotations
 
 import logging
+import os
 import sys
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -47,6 +48,48 @@ class Result:
         if len(self.runs) != 1:
             raise ValueError(f"{self.run_dir} holds {len(self.runs)} seeds: use .runs[k].metrics")
         return self.runs[0].metrics
+
+
+def quiet_print(text: str) -> None:
+    """Print ``text`` to stdout; where the reader has gone (a broken pipe), stdout goes to /dev/null from here on."""
+    try:
+        print(text, flush=True)
+    except BrokenPipeError:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())  # Python's own advice: its flush at exit then finds no broken pipe
+        os.close(devnull)
+
+
+def check_run(cfg: Config) -> None:
+    """Every check a run of ``cfg`` passes before anything is made: its values (:func:`validate`), its map (parsed,
+    its loop found) and its memory; :class:`ConfigError` with the one-line message otherwise."""
+    from dqn_patrol.env.errors import SettingError
+    from dqn_patrol.run.loop import make_env
+    from dqn_patrol.run.memory import check_memory
+
+    try:
+        validate(cfg)
+        env = make_env(cfg)  # parses the map file and finds its loop
+        check_memory(cfg, env.obs_dim, env.n_actions)
+    except ConfigError:
+        raise
+    except (SettingError, ValueError) as err:  # the map's and the env's own errors, in their one line
+        raise ConfigError(str(err)) from None
+
+
+def claim_run_dir(cfg: Config, run_dir: Path) -> None:
+    """Make ``run_dir`` this process's (:func:`dqn_patrol.run.lock.acquire`: refused where another process
+    writes it, a dir above it or one below it) and check the files in it the run will read, before any is read or
+    written; the lock is held until :func:`dqn_patrol.run.lock.release` or the process's end."""
+    from dqn_patrol.run.lock import acquire, release
+    from dqn_patrol.run.schema import check_run_files
+
+    acquire(run_dir)
+    try:
+        check_run_files(cfg, run_dir)
+    except BaseException:
+        release(run_dir)
+        raise
 
 
 def start_line(cfg: Config, run_dir: Path) -> str:
@@ -124,9 +167,10 @@ def train(overrides: Sequence[str] = (), run_dir: str | Path | None = None, prog
 
     >>> result = dqn_patrol.train(["variant=dqn", "train.max_env_steps=2000"], run_dir="outputs/quick")
     >>> result.metrics["greedy_loop_completed"], result.run_dir
-    """
-    from dqn_patrol.run.loop import train as train_loop
 
+    A bad override or map raises :class:`ConfigError` before any directory is made; a run dir another process
+    writes, :class:`~dqn_patrol.run.lock.RunDirBusy`.
+    """
     overrides = [*overrides, f"train.progress={str(progress).lower()}"]
     try:
         cfg, default = compose_run(overrides)
@@ -135,8 +179,20 @@ def train(overrides: Sequence[str] = (), run_dir: str | Path | None = None, prog
         raise
     except Exception as err:  # Hydra and OmegaConf raise many types for a bad override
         raise ConfigError(describe_config_error(err)) from None
-    validate(cfg)
-    path.mkdir(parents=True, exist_ok=True)
+    check_run(cfg)
+    claim_run_dir(cfg, path)  # nothing in the run dir is written before this (the lock is the run's)
+    try:
+        return _train_in(cfg, path)
+    finally:
+        from dqn_patrol.run.lock import release
+
+        release(path)
+
+
+def _train_in(cfg: Config, path: Path) -> Result:
+    """:func:`train`'s run in ``path``, held by this process."""
+    from dqn_patrol.run.loop import train as train_loop
+
     handler = logging.FileHandler(path / "train.log")  # what the CLI's train.log holds, also from here
     handler.setFormatter(logging.Formatter("[%(asctime)s] %(message)s"))
     handlers: list[logging.Handler] = [handler]

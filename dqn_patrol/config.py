@@ -392,19 +392,66 @@ def validate(cfg: Config) -> None:
     _check(ce is None or ce >= 1, "train.checkpoint_every", ce, "must be >= 1 or null")
     cs = t.checkpoint_every_s
     _check(cs is None or (_finite(cs) and cs > 0), "train.checkpoint_every_s", cs, "must be > 0 or null")
+    check_float32(cfg)
 
 
-def compose_run(overrides: list[str] | None = None) -> tuple[Config, Path]:
+# The keys whose values the learning step or the env's reward uses in float32 (the replay rows, the networks, the
+# optimizers): a value float32 cannot hold (it rounds to 0, to a subnormal, or overflows to inf) trains another run.
+FLOAT32_KEYS = (
+    "mu",
+    "variant.mu",
+    "agent.lr",
+    "agent.gamma",
+    "agent.huber_delta",
+    "agent.per_alpha",
+    "agent.per_beta0",
+    "agent.per_eps",
+    "agent.tau",
+    "agent.max_grad_norm",
+    "agent.rmsprop_init",
+    "agent.v_min",
+    "agent.v_max",
+    "agent.noisy_sigma0",
+)
+FLOAT32_TINY = 1.1754943508222875e-38  # float32's smallest normal number
+
+
+def check_float32(cfg: Config) -> None:
+    """Refuse a value that float32 turns into another: nonzero but rounding to 0 or to a subnormal (flushed to 0
+    in the learning step), or finite but overflowing to inf; the one-line error names the key and the range."""
+    for key in FLOAT32_KEYS:
+        node: Any = cfg
+        for part in key.split("."):
+            node = getattr(node, part)
+        if not _finite(node) or node == 0 or isinstance(node, bool):
+            continue  # null, 0 and non-numbers are validate's
+        if abs(node) < FLOAT32_TINY:
+            zero = (
+                "0 is its own setting; " if key in ("mu", "variant.mu", "agent.per_alpha", "agent.rmsprop_init") else ""
+            )
+            raise ConfigError(
+                f"{key}={node}: too small for float32, the precision it runs in (it becomes a subnormal or 0, and the "
+                f"learning step flushes subnormals to 0); {zero}a nonzero value must be at least {FLOAT32_TINY:.8g}"
+            )
+        if abs(node) > FLOAT32_MAX:
+            raise ConfigError(
+                f"{key}={node}: overflows to inf in float32, the precision it runs in; at most {FLOAT32_MAX:.8g}"
+            )
+
+
+def compose_run(
+    overrides: list[str] | None = None, config_name: str = "config", config_dir: Path | None = None
+) -> tuple[Config, Path]:
     """The config ``python -m dqn_patrol.train OVERRIDES`` would run and the run dir it would write (conf/config.yaml's
-    ``hydra.run.dir``), from one composition."""
+    ``hydra.run.dir``), from one composition (``-cn NAME`` and ``-cp DIR``: ``config_name`` and ``config_dir``)."""
     from hydra import compose, initialize_config_dir
     from omegaconf import OmegaConf, open_dict
 
     overrides = list(overrides or [])
     check_mu_overrides(overrides)
     register_configs()
-    with initialize_config_dir(config_dir=str(CONF_DIR), version_base=None):
-        dcfg = compose("config", overrides=overrides, return_hydra_config=True)
+    with initialize_config_dir(config_dir=str(config_dir or CONF_DIR), version_base=None):
+        dcfg = compose(config_name, overrides=overrides, return_hydra_config=True)
     run_dir = Path(str(dcfg.hydra.run.dir))
     with open_dict(dcfg):
         del dcfg["hydra"]

@@ -22,8 +22,10 @@ from omegaconf import DictConfig, OmegaConf
 
 from dqn_patrol.analysis.objective import NAME as OBJECTIVE
 from dqn_patrol.analysis.objective import objective
-from dqn_patrol.api import budget_note, end_line, start_line
+from dqn_patrol.api import budget_note, check_run, claim_run_dir, end_line, quiet_print, start_line
 from dqn_patrol.config import (
+    CONF_DIR,
+    ConfigError,
     compose_run,
     describe_config_error,
     register_configs,
@@ -31,25 +33,26 @@ from dqn_patrol.config import (
     validate,
 )
 from dqn_patrol.env.errors import SettingError
-from dqn_patrol.run.checkpoint import CheckpointError, RunDirBusy, run_dir_busy
+from dqn_patrol.run.checkpoint import CheckpointError, RunDirBusy
+from dqn_patrol.run.lock import RunDirError
 from dqn_patrol.run.loop import Training, make_env, train
-from dqn_patrol.run.memory import check_memory
 from dqn_patrol.run.resume import CHECKPOINT, CHECKPOINT_FORMAT
 from dqn_patrol.run.session import Interrupted, TrainingError
 
 __all__ = ["CHECKPOINT", "CHECKPOINT_FORMAT", "Training", "TrainingError", "main", "make_env", "train"]
 
 # A SettingError is a bad value of the config or the env: config.ConfigError, env.maps.MapError, the env's own checks.
-USER_ERRORS = (SettingError, CheckpointError, TrainingError, RunDirBusy)
+USER_ERRORS = (SettingError, CheckpointError, TrainingError, RunDirBusy, RunDirError)
 log = logging.getLogger(__name__)
 
 register_configs()
 
 
 def say(line: str) -> None:
-    """A line for the user (stdout) and for the run's train.log."""
-    print(line, flush=True)
+    """A line for the user (stdout) and for the run's train.log; a closed stdout (``| head -1``) ends the printing,
+    not the run."""
     log.info(line)
+    quiet_print(line)
 
 
 @hydra.main(version_base=None, config_path="../conf", config_name="config")
@@ -122,12 +125,70 @@ def sweep_checks(overrides: list[str]) -> list[list[str]]:
     return jobs
 
 
-def precheck(argv: list[str]) -> None:
-    """Compose and validate the run's config (every value of a ``-m`` sweep) before Hydra creates any directory.
+# Hydra's flags: those that only show something (nothing is trained or written), and those that choose the config.
+SHOW_FLAGS = ("-h", "--help", "--hydra-help", "--version", "-c", "--cfg", "-i", "--info", "-sc", "--shell-completion")
+WITH_VALUE = ("-cn", "--config-name", "-cp", "--config-path", "-p", "--package")
+MULTIRUN_FLAGS = ("-m", "--multirun")
+FLAGS = (*SHOW_FLAGS, *WITH_VALUE, *MULTIRUN_FLAGS, "--resolve")
 
-    Hydra reports a bad override in several lines and only once it has made the run (or job) directory; this
-    turns every such error (an unknown key, a value of the wrong type, an unknown variant, a value out of range, a
-    malformed map file) into one line on stderr and exit status 2. Hydra's own flags go to Hydra as they are.
+
+def split_flags(argv: list[str]) -> tuple[dict[str, str], list[str]]:
+    """Hydra's flags (``-cn NAME`` and ``--config-name=NAME`` alike, by their long names) and the overrides.
+
+    A flag dqn_patrol does not know (a typo, ``-cd``, ``--experimental-rerun``) raises :class:`ConfigError`."""
+    flags: dict[str, str] = {}
+    rest: list[str] = []
+    long = {"-cn": "--config-name", "-cp": "--config-path", "-p": "--package", "-m": "--multirun", "-c": "--cfg"}
+    long |= {"-h": "--help", "-i": "--info", "-sc": "--shell-completion"}
+    i = 0
+    while i < len(argv):
+        arg = argv[i]
+        name, eq, value = arg.partition("=")
+        if not arg.startswith("-") or arg == "-":
+            rest.append(arg)
+        elif name not in FLAGS:
+            allowed = "-m, -cn NAME, -cp DIR, --cfg job|hydra|all, --help, --hydra-help, --info, --version"
+            raise ConfigError(f"{arg}: not a flag of python -m dqn_patrol.train (allowed {allowed})")
+        elif name in WITH_VALUE and not eq:
+            if i + 1 >= len(argv):
+                raise ConfigError(f"{arg}: needs a value ({arg} NAME)")
+            value = argv[i + 1]
+            i += 1
+        flags[long.get(name, name)] = value
+        i += 1
+    return flags, rest
+
+
+def given_run_dir(overrides: list[str]) -> Path | None:
+    """``hydra.run.dir`` as given on the command line (quotes removed); a comma in it must be quoted."""
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+
+    line = next((o for o in overrides if o.split("=", 1)[0] == "hydra.run.dir"), None)
+    if line is None:
+        return None
+    try:
+        parsed = OverridesParser.create().parse_override(line)
+    except Exception as err:  # Hydra's parser error, several lines: its first
+        raise ConfigError(f"{line}: {describe_config_error(err)}") from None
+    if parsed.is_sweep_override():
+        value = line.split("=", 1)[1]
+        raise ConfigError(
+            f"{line}: an unquoted comma makes a sweep of run dirs; quote the path, as the shell passes it: "
+            f"'hydra.run.dir=\"{value}\"'"
+        )
+    return Path(str(parsed.value()))
+
+
+def precheck(argv: list[str]) -> None:
+    """Compose and validate the run's config (every value of a ``-m`` sweep), then take the run dir's lock and
+    check its files, all before Hydra creates or writes anything.
+
+    Hydra reports a bad override in several lines and only once it has made the run (or job) directory, where it
+    writes ``.hydra/`` and opens ``train.log``; this turns every such error (an unknown key or flag, a value of the
+    wrong type, an unknown variant, a value out of range, a malformed map file, a run dir that cannot be one or is
+    being written, a file of it that is not the run's) into one line on stderr and exit status 2. The lock taken
+    here is held until the process ends (the run takes it again, as its own). Flags that only show something
+    (``--cfg``, ``--help``, ...) go to Hydra as they are.
     """
     for arg in argv:  # every key exists in the schema: adding (+) or deleting (~) one is a typo or a silent no-op
         if arg[:1] in ("+", "~") and not arg.lstrip("+~").startswith(("hydra.", "hydra/")):
@@ -138,21 +199,23 @@ def precheck(argv: list[str]) -> None:
                 file=sys.stderr,
             )
             sys.exit(2)
-    multirun = any(arg in ("-m", "--multirun") for arg in argv)
-    if any(arg.startswith("-") and arg not in ("-m", "--multirun") for arg in argv):
-        return  # Hydra's own flags (--cfg, --help, ...)
-    overrides = [arg for arg in argv if not arg.startswith(("-", "hydra.", "hydra/"))]
     try:
+        flags, args = split_flags(argv)
+        if any(f in flags for f in SHOW_FLAGS):
+            return  # Hydra shows what was asked (nothing trained, no dir made)
+        multirun = "--multirun" in flags
+        overrides = [arg for arg in args if not arg.startswith(("hydra.", "hydra/"))]
+        name, path = flags.get("--config-name", "config"), flags.get("--config-path")
+        config_dir = None if path is None else (Path(__file__).parent / path).resolve()
+        primaries = sorted(p.stem for p in (config_dir or CONF_DIR).glob("*.yaml"))
+        if name.removesuffix(".yaml") not in primaries:
+            where = config_dir or CONF_DIR
+            raise ConfigError(f"--config-name={name}: no such config in {where} (allowed {', '.join(primaries)})")
         for job in sweep_checks(overrides) if multirun else [overrides]:
-            cfg, run_dir = compose_run(job)
-            if not multirun:
-                given = next((Path(a.split("=", 1)[1]) for a in argv if a.startswith("hydra.run.dir=")), None)
-                run_dir = given or run_dir
-                if run_dir_busy(run_dir):  # Hydra writes .hydra/ into the run dir before the run starts
-                    raise RunDirBusy(RunDirBusy.message(run_dir))
-            validate(cfg)
-            env = make_env(cfg)  # parses the map file and finds its loop
-            check_memory(cfg, env.obs_dim, env.n_actions)
+            cfg, run_dir = compose_run(job, config_name=name, config_dir=config_dir)
+            check_run(cfg)
+        if not multirun:  # a sweep's jobs take their own dirs' locks (Hydra names those dirs as it starts them)
+            claim_run_dir(cfg, given_run_dir(args) or run_dir)
     except USER_ERRORS as err:
         message = str(err)
     except Exception as err:  # Hydra and OmegaConf raise many types; all of them are a bad command line here
@@ -176,4 +239,4 @@ sys.modules[__name__].__class__ = _CallableModule
 
 if __name__ == "__main__":
     precheck(sys.argv[1:])
-    main()
+    main()  # a Ctrl-C before the run starts: one line, exit 130 (dqn_patrol's start-up hook)

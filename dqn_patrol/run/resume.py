@@ -68,7 +68,7 @@ def identity(cfg: Config) -> dict[str, str]:
 def check_identity(saved: dict[str, str] | None, cfg: Config, path: Path) -> None:
     """Refuse a run dir whose map file changed since it was written; warn where the code did."""
     now = identity(cfg)
-    saved = saved or {}
+    saved = saved if isinstance(saved, dict) else {}
     if saved.get("map") != now["map"]:
         raise ConfigError(
             f"env.map={cfg.env.map}: the map differs from the one {path} was trained on (edited in place?); "
@@ -82,14 +82,20 @@ def check_identity(saved: dict[str, str] | None, cfg: Config, path: Path) -> Non
 
 
 def read_checkpoint(path: Path, cfg: Config, run_dir: Path) -> dict[str, Any]:
-    """A checkpoint of this version written for ``cfg``, or a one-line error naming what is wrong."""
-    state = load_checkpoint(path)
+    """A checkpoint of this version written for ``cfg``, or a one-line error naming what is wrong: a regular
+    file no larger than the run's shapes allow, its checksum, its format, its config and map, then its content
+    against the run's schema (:mod:`dqn_patrol.run.schema`)."""
+    from dqn_patrol.run.schema import check_state, checkpoint_bound
+
+    state = load_checkpoint(path, checkpoint_bound(cfg))
     if state.get("format") != CHECKPOINT_FORMAT:
         raise CheckpointError(
             f"checkpoint {path} has format {state.get('format')}, expected {CHECKPOINT_FORMAT}: it was written "
             "by another version of dqn_patrol; delete its run dir (or use a new one) to train again"
         )
-    mismatch = config_mismatch(state.get("config", {}), config_dict(cfg))
+    if not isinstance(state.get("config"), dict):
+        raise CheckpointError(f"checkpoint {path} holds no config: it was not written by dqn_patrol")
+    mismatch = config_mismatch(state["config"], config_dict(cfg))
     if mismatch and state.get("finished") and mismatch.startswith(BUDGET_KEYS):
         raise ConfigError(
             f"{mismatch}: {run_dir} holds a finished run, which cannot go on with another budget (a finished "
@@ -101,4 +107,5 @@ def read_checkpoint(path: Path, cfg: Config, run_dir: Path) -> dict[str, Any]:
     if not isinstance(state.get("seeds"), dict):
         raise CheckpointError(f"checkpoint {path} does not hold a complete training state (no seeds)")
     check_identity(state.get("identity"), cfg, path)
+    check_state(state, cfg, path)
     return state
