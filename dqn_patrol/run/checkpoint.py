@@ -90,8 +90,12 @@ def read_run_file(path: Path, max_bytes: int, what: str = "file") -> bytes:
         fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK)
     except OSError as err:
         raise RunFileError(f"{what} {path} cannot be read ({err.strerror})") from None
-    with os.fdopen(fd, "rb") as fh:
+    try:
         _check_stat(path, os.fstat(fd), max_bytes, what)
+    except BaseException:
+        os.close(fd)
+        raise
+    with os.fdopen(fd, "rb") as fh:
         try:
             data = fh.read(max_bytes + 1)
         except OSError as err:

@@ -106,6 +106,8 @@ def read_checkpoint(path: Path, cfg: Config, run_dir: Path) -> dict[str, Any]:
         raise ConfigError(f"{mismatch}: {run_dir} holds a run with another config; use a new run dir")
     if not isinstance(state.get("seeds"), dict):
         raise CheckpointError(f"checkpoint {path} does not hold a complete training state (no seeds)")
-    check_identity(state.get("identity"), cfg, path)
+    if not isinstance(state.get("identity"), dict):
+        raise CheckpointError(f"checkpoint {path} does not say what it was trained on (no identity); delete it")
+    check_identity(state["identity"], cfg, path)
     check_state(state, cfg, path)
     return state
