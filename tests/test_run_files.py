@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import shutil
 import subprocess
 from pathlib import Path
@@ -162,7 +163,7 @@ def test_a_checkpoint_with_a_valid_checksum_but_malformed_content_is_refused(unf
     run = copy(source, tmp_path)
     ckpt = run / "checkpoint.pt"
     save_checkpoint(ckpt, malformed(load_checkpoint(ckpt), change))
-    with pytest.raises(CheckpointError, match=str(ckpt)):
+    with pytest.raises(CheckpointError, match=re.escape(str(ckpt))):
         read_checkpoint(ckpt, compose_config(overrides), run)
 
 
