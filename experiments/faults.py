@@ -1,11 +1,14 @@
 """``python -m experiments.faults``: a sweep of batched jobs with faults injected, then rerun until complete.
 
 J jobs of S seeds each (J x S runs, 200 by default) train with ``train.checkpoint_every``; every few jobs gets
-a fault: a SIGKILL mid-run, a SIGKILL followed by a corrupted checkpoint, or a full disk (a small tmpfs mounted
-on the job's dir, where the machine allows it: root on Linux). The sweep is then run again as it is; a job whose
-checkpoint is refused as corrupt is deleted (as its one-line error says) and run once more. Printed: runs
-expected, faults injected, what each pass did, runs lost (0 expected), and, for every killed job, whether its
-resumed runs equal a clean run of the same job in every metric but the times and in the loss curve.
+a fault: a SIGKILL mid-run, a SIGKILL followed by a corrupted checkpoint, a full disk (a small tmpfs mounted
+on the job's dir, where the machine allows it: root on Linux), a second writer of the job's dir after its lock
+file is deleted, a nested writer (a single run in a seed dir of the running batch), or a SIGKILL followed by the
+checkpoint swapped for a FIFO or a link to /dev/zero. The second writers must be refused in one line while the
+job trains on. The sweep is then run again as it is; a job whose checkpoint is refused (corrupt, or not a regular
+file) is deleted as its one-line error says and run once more. Printed: runs expected, faults injected, what each
+pass did, runs lost (0 expected), and, for every job killed or written beside, whether its runs equal a clean run
+of the same job in every metric but the times and in the loss curve.
 """
 
 from __future__ import annotations
@@ -23,7 +26,17 @@ from pathlib import Path
 
 import numpy as np
 
-KINDS = ("none", "sigkill", "sigkill+corrupt", "disk full")
+KINDS = (
+    "none",
+    "sigkill",
+    "sigkill+corrupt",
+    "disk full",
+    "lock deleted",
+    "nested writer",
+    "sigkill+fifo",
+    "sigkill+devzero",
+)
+EXACT = ("sigkill", "lock deleted", "nested writer")  # jobs whose runs must equal a clean run's
 TIMES = ("operation_time_s", "first_greedy_loop_time_s")
 
 
@@ -60,6 +73,28 @@ def kill_mid_run(args: list[str], run_dir: Path, rng: np.random.Generator) -> bo
         os.kill(proc.pid, signal.SIGKILL)
     proc.wait()
     return proc.returncode == -signal.SIGKILL
+
+
+def second_writer(args: list[str], run_dir: Path, nested: bool) -> bool:
+    """While the job trains, delete its lock files and start a second writer of its dir (``nested``: a single run
+    in its first seed's dir); True if that writer was refused in one line and the job then finished."""
+    proc = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.time() + 300
+    while proc.poll() is None and time.time() < deadline and not (run_dir / "checkpoint.pt").exists():
+        time.sleep(0.01)
+    still = proc.poll() is None
+    if still:
+        os.kill(proc.pid, signal.SIGSTOP)  # held mid-run, its locks with it, however long the second one starts
+    for lock in run_dir.glob(".lock*"):
+        lock.unlink()
+    other = [a for a in args if not a.startswith(("hydra.run.dir=", "train.num_seeds=" if nested else "-"))]
+    seed = next(a for a in args if a.startswith("seed=")).split("=")[1]
+    where = run_dir / f"seed{seed}" if nested else run_dir
+    second = run([*other, f"hydra.run.dir={where}"])
+    if still:
+        os.kill(proc.pid, signal.SIGCONT)
+    refused = second.returncode == 2 and "another process" in second.stderr and "Traceback" not in second.stderr
+    return proc.wait() == 0 and refused and still
 
 
 def can_mount() -> bool:
@@ -112,7 +147,7 @@ def main(argv: list[str] | None = None) -> None:
     mountable = can_mount()
     plan = []  # (job index, fault kind)
     for j in range(args.jobs):
-        kind = KINDS[1 + (j // args.every) % 3] if j % args.every == args.every - 1 else "none"
+        kind = KINDS[1 + (j // args.every) % (len(KINDS) - 1)] if j % args.every == args.every - 1 else "none"
         if kind == "disk full" and not mountable:
             kind = "sigkill"
         plan.append((j, kind))
@@ -124,13 +159,24 @@ def main(argv: list[str] | None = None) -> None:
     for j, kind in plan:
         run_dir = root / f"job{j}"
         a = job_args(j, args.seeds, args.steps, run_dir)
-        if kind in ("sigkill", "sigkill+corrupt"):
+        if kind.startswith("sigkill"):
             faults[kind] += kill_mid_run(a, run_dir, rng)
-            if kind == "sigkill+corrupt" and (run_dir / "checkpoint.pt").exists():
-                data = bytearray((run_dir / "checkpoint.pt").read_bytes())
+            ckpt = run_dir / "checkpoint.pt"
+            if kind == "sigkill+corrupt" and ckpt.exists():
+                data = bytearray(ckpt.read_bytes())
                 data[len(data) // 2] ^= 0xFF
-                (run_dir / "checkpoint.pt").write_bytes(bytes(data))
+                ckpt.write_bytes(bytes(data))
+            elif kind in ("sigkill+fifo", "sigkill+devzero") and ckpt.exists():
+                ckpt.unlink()
+                if kind == "sigkill+fifo":
+                    os.mkfifo(ckpt)
+                else:
+                    ckpt.symlink_to("/dev/zero")
             outcome = "killed"
+        elif kind in ("lock deleted", "nested writer"):
+            refused = second_writer(a, run_dir, nested=kind == "nested writer")
+            faults[kind] += 1
+            outcome = "second writer refused in one line" if refused else "second writer admitted or failed badly"
         elif kind == "disk full":
             run_dir.mkdir(parents=True)
             subprocess.run(["mount", "-t", "tmpfs", "-o", "size=256k", "tmpfs", str(run_dir)], check=True)
@@ -160,15 +206,19 @@ def main(argv: list[str] | None = None) -> None:
             key = "refused a corrupt checkpoint in one line"
             second[key] = second.get(key, 0) + 1
             refused.append(j)
+        elif proc.returncode == 2 and "not a regular file" in proc.stderr and "Traceback" not in proc.stderr:
+            key = "refused a checkpoint that is no regular file in one line"
+            second[key] = second.get(key, 0) + 1
+            refused.append(j)
         else:
             second["failed badly"] = second.get("failed badly", 0) + 1
     for j in refused:  # as the error says: delete it, train again
-        (root / f"job{j}" / "checkpoint.pt").unlink()
+        (root / f"job{j}" / "checkpoint.pt").unlink()  # a FIFO or a link is removed, not what it points to
         run(job_args(j, args.seeds, args.steps, root / f"job{j}"))
     done = sum(len(complete(root / f"job{j}", args.seeds, j * args.seeds)) for j, _ in plan)
     exact = checked = 0
     for j, kind in plan:
-        if kind == "sigkill":
+        if kind in EXACT:
             clean = root / "clean" / f"job{j}"
             run(job_args(j, args.seeds, args.steps, clean))
             checked += 1
@@ -179,16 +229,18 @@ def main(argv: list[str] | None = None) -> None:
         print("disk full: not injected (no tmpfs could be mounted here); those jobs were killed instead")
     print("first pass: " + ", ".join(f"{k} {n}" for k, n in sorted(first_pass.items())))
     print("second pass: " + ", ".join(f"{k} {n}" for k, n in sorted(second.items())))
-    print(f"corrupt checkpoints deleted and trained again: {len(refused)}")
+    print(f"refused checkpoints deleted and trained again: {len(refused)}")
     print(f"runs complete: {done}; lost: {expected - done}")
     print(
-        "killed jobs equal to a clean run of the same job (every metric but the times, the loss curve): "
+        "killed or written-beside jobs equal to a clean run of the same job (every metric but the times, the loss "
+        "curve): "
         f"{exact}/{checked}"
     )
     print(f"took {time.time() - started:.0f} s")
     if args.out is None:
         shutil.rmtree(root)
-    sys.exit(0 if done == expected and exact == checked else 1)
+    badly = sum(n for k, n in [*first_pass.items(), *second.items()] if "badly" in k or "admitted" in k)
+    sys.exit(0 if done == expected and exact == checked and not badly else 1)
 
 
 if __name__ == "__main__":

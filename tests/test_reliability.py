@@ -538,14 +538,17 @@ def test_a_failing_disk_gets_one_line_naming_the_file(tmp_path):
 
 @pytest.mark.slow
 def test_the_fault_sweep_loses_no_run(tmp_path):
-    """experiments.faults at a small size: every fault kind, then every run complete and every killed job exact."""
+    """experiments.faults at a small size: every fault kind, then every run complete and every killed or
+    written-beside job exact."""
     proc = subprocess.run(
-        [PYTHON, "-m", "experiments.faults", "--jobs", "4", "--seeds", "2", "--steps", "800", "--every", "1"],
+        [PYTHON, "-m", "experiments.faults", "--jobs", "7", "--seeds", "2", "--steps", "800", "--every", "1"],
         cwd=ROOT,
         capture_output=True,
         text=True,
         timeout=600,
     )
     assert proc.returncode == 0, proc.stdout + proc.stderr
-    assert "runs complete: 8; lost: 0" in proc.stdout
+    assert "runs complete: 14; lost: 0" in proc.stdout
     assert "sigkill+corrupt 1" in proc.stdout and "refused a corrupt checkpoint in one line 1" in proc.stdout
+    assert "second writer refused in one line 2" in proc.stdout  # its lock file deleted, and a nested one
+    assert "refused a checkpoint that is no regular file in one line 2" in proc.stdout  # a FIFO, a /dev/zero link
