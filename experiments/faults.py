@@ -174,9 +174,9 @@ def main(argv: list[str] | None = None) -> None:
                     ckpt.symlink_to("/dev/zero")
             outcome = "killed"
         elif kind in ("lock deleted", "nested writer"):
-            refused = second_writer(a, run_dir, nested=kind == "nested writer")
+            held = second_writer(a, run_dir, nested=kind == "nested writer")
             faults[kind] += 1
-            outcome = "second writer refused in one line" if refused else "second writer admitted or failed badly"
+            outcome = "second writer refused in one line" if held else "second writer admitted or failed badly"
         elif kind == "disk full":
             run_dir.mkdir(parents=True)
             subprocess.run(["mount", "-t", "tmpfs", "-o", "size=256k", "tmpfs", str(run_dir)], check=True)
