@@ -87,7 +87,8 @@ def second_writer(args: list[str], run_dir: Path, nested: bool) -> bool:
         os.kill(proc.pid, signal.SIGSTOP)  # held mid-run, its locks with it, however long the second one starts
     for lock in run_dir.glob(".lock*"):
         lock.unlink()
-    other = [a for a in args if not a.startswith(("hydra.run.dir=", "train.num_seeds=" if nested else "-"))]
+    dropped = ("hydra.run.dir=", "train.num_seeds=") if nested else ("hydra.run.dir=",)
+    other = [a for a in args if not a.startswith(dropped)]
     seed = next(a for a in args if a.startswith("seed=")).split("=")[1]
     where = run_dir / f"seed{seed}" if nested else run_dir
     second = run([*other, f"hydra.run.dir={where}"])
