@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import itertools
 import math
+from statistics import NormalDist
 
 import numpy as np
 import pytest
@@ -13,6 +14,7 @@ from dqn_patrol.analysis.censored import (
     censored_iqm,
     kaplan_meier,
     km_median,
+    km_median_ratio_tost,
     km_quantile,
     probability_of_improvement,
     probability_of_improvement_ci,
@@ -24,10 +26,12 @@ from dqn_patrol.analysis.stats import (
     bootstrap_ratio,
     fisher_exact,
     iqm,
+    newcombe_difference,
     paired_median_ratio,
     sign_test,
     small_sample_warning,
     stratified_bootstrap_ci,
+    tost_proportions,
     trim_mean,
     wilcoxon_signed_rank,
     wilson,
@@ -301,3 +305,59 @@ def test_seeds_for_power_from_the_measured_spread_by_hand():
     # rates 0.5 and 0.9: z^2 (0.25 + 0.09) / 0.16 = 16.7 -> 17 per arm
     assert seeds_for_power_proportions(5, 10, 9, 10) == 17
     assert seeds_for_power_proportions(3, 10, 3, 10) is None
+
+
+# --- equivalence (TOST) ------------------------------------------------------------------------------------------
+
+
+def test_newcombe_difference_matches_newcombe_1998_table_ii():
+    # Newcombe 1998 (Stat. Med. 17:873), Table II, method 10, 95%: 56/70 - 48/80 and 9/10 - 3/10
+    assert newcombe_difference(56, 70, 48, 80, 0.95) == pytest.approx((0.0524, 0.3339), abs=5e-5)
+    assert newcombe_difference(9, 10, 3, 10, 0.95) == pytest.approx((0.1705, 0.8090), abs=5e-5)
+
+
+def test_tost_proportions_by_hand_at_20_of_20_each():
+    # Wilson's lower end for 20/20 is n / (n + z^2), so d's lower bound is -z^2 / (20 + z^2); at 90% (z = 1.6449)
+    # that is -0.11916. The bound reaches the margin -0.25 where z^2 = 20/3: p = 1 - Phi(sqrt(20/3)) = 0.004912.
+    t = tost_proportions(20, 20, 20, 20, 0.25)
+    z2 = NormalDist().inv_cdf(0.95) ** 2
+    assert t.interval == pytest.approx((-z2 / (20 + z2), z2 / (20 + z2)))
+    assert t.p_low == pytest.approx(1 - NormalDist().cdf(math.sqrt(20 / 3)), rel=1e-9)
+    assert t.p_high == pytest.approx(t.p_low)
+    assert t.equivalent and t.p == t.p_low
+
+
+def test_tost_proportions_p_is_the_level_where_the_bound_meets_the_margin():
+    t = tost_proportions(17, 20, 20, 20, 0.25)
+    assert t.interval[0] < -0.25 < t.interval[1]  # the 90% interval crosses the low margin: not shown
+    assert not t.above_low and t.below_high and not t.equivalent
+    # at the level 1 - 2 p_low the interval's lower end is the margin itself
+    assert newcombe_difference(17, 20, 20, 20, 1 - 2 * t.p_low)[0] == pytest.approx(-0.25, abs=1e-9)
+    assert t.p_low > 0.05
+
+
+def test_tost_proportions_refuses_bad_counts():
+    with pytest.raises(ValueError, match="need 0 <= k <= n"):
+        tost_proportions(21, 20, 3, 20, 0.25)
+    with pytest.raises(ValueError, match="margin"):
+        tost_proportions(3, 20, 3, 20, 0.0)
+
+
+def test_km_median_ratio_tost_equal_arms_and_a_slow_arm():
+    rng = np.random.default_rng(3)
+    times = rng.lognormal(10, 0.3, 40)
+    done = np.ones(40, dtype=bool)
+    same = km_median_ratio_tost((times[:20], done[:20]), (times[20:], done[20:]), (0.5, 2.0), resamples=2000)
+    assert same.interval[0] <= same.estimate <= same.interval[1]
+    assert same.equivalent  # a spread of 0.3 in log: well inside a factor of 2
+    slow = km_median_ratio_tost((times[:20] * 4, done[:20]), (times[20:], done[20:]), (0.5, 2.0), resamples=2000)
+    assert slow.above_low and not slow.below_high  # four times slower: the upper claim fails
+
+
+def test_km_median_ratio_tost_counts_a_censored_median_against_the_claim():
+    t = np.array([5.0, 6.0, 7.0, 100.0, 100.0, 100.0, 100.0])  # the median is held by the runs censored at 100
+    e = np.array([True, True, True, False, False, False, False])
+    res = km_median_ratio_tost((t, e), (t[:3], e[:3]), (0.5, 2.0), resamples=500)
+    assert math.isinf(res.estimate) and not res.below_high and math.isinf(res.interval[1])
+    both = km_median_ratio_tost((t, e), (t, e), (0.5, 2.0), resamples=500)
+    assert math.isnan(both.estimate) and not both.above_low and not both.below_high

@@ -1,16 +1,18 @@
 """Times to an event (learning steps to the first greedy loop) when runs may be right-censored: a run that never
 completes is recorded at its censoring time (its budget) with ``observed = False``. Pure functions of arrays: the
-Kaplan-Meier curve and its quantiles, the interquartile mean with what the censoring leaves open, and the
-probability of improvement with its stratified-bootstrap interval."""
+Kaplan-Meier curve and its quantiles, the interquartile mean with what the censoring leaves open, the
+probability of improvement with its stratified-bootstrap interval, and an equivalence test of two arms' Kaplan-Meier
+medians."""
 
 from __future__ import annotations
 
+import math
 from typing import NamedTuple
 
 import numpy as np
 from numpy.typing import ArrayLike
 
-from dqn_patrol.analysis.stats import CI_LEVEL, RESAMPLES, stratified_bootstrap_ci
+from dqn_patrol.analysis.stats import CI_LEVEL, RESAMPLES, Equivalence, stratified_bootstrap_ci
 
 
 def _times(times: ArrayLike, observed: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
@@ -97,3 +99,57 @@ def probability_of_improvement_ci(
     """:func:`probability_of_improvement` and its stratified-bootstrap interval (runs resampled within each arm,
     Agarwal et al. 2021; :func:`~dqn_patrol.analysis.stats.stratified_bootstrap_ci`)."""
     return stratified_bootstrap_ci([x, y], probability_of_improvement, level=level, resamples=resamples, seed=seed)
+
+
+def _median_or_inf(times: np.ndarray, observed: np.ndarray) -> float:
+    m = km_median(times, observed)
+    return math.inf if m is None else m
+
+
+def km_median_ratio_tost(
+    x: tuple[ArrayLike, ArrayLike],
+    y: tuple[ArrayLike, ArrayLike],
+    margin: tuple[float, float],
+    *,
+    alpha: float = 0.05,
+    resamples: int = RESAMPLES,
+    seed: int = 0,
+) -> Equivalence:
+    """TOST of the ratio of Kaplan-Meier medians, arm x's over arm y's (each arm ``(times, observed)``), against
+    ``margin = (low, high)``, by the stratified percentile bootstrap (runs resampled within each arm, Agarwal et
+    al. 2021): ``p_low`` is the share of resampled ratios <= low, ``p_high`` the share >= high, and the interval
+    holds the resampled ratios' ``alpha`` and ``1 - alpha`` quantiles (order statistics, ``inverted_cdf``).
+
+    A median that the censored runs hold (:func:`km_median` is None) is infinite; a ratio of two such is unknown
+    and counts against both claims: as <= low and >= high in the p-values, at 0 for the lower end of the
+    interval and at infinity for the upper one."""
+    (tx, ex), (ty, ey) = _times(*x), _times(*y)
+    low, high = margin
+    if not 0 < low < high or not 0 < alpha < 0.5:
+        raise ValueError(f"margin={margin}, alpha={alpha}: need 0 < low < high and 0 < alpha < 0.5")
+    if tx.size < 2 or ty.size < 2:
+        raise ValueError(f"each arm needs at least 2 runs, got {tx.size} and {ty.size}")
+
+    def ratio(mx: float, my: float) -> float:
+        if math.isinf(mx) and math.isinf(my):
+            return math.nan
+        return mx / my if my > 0 else math.inf
+
+    point = ratio(_median_or_inf(tx, ex), _median_or_inf(ty, ey))
+    rng = np.random.default_rng(seed)
+    ix = rng.integers(0, tx.size, size=(resamples, tx.size))
+    iy = rng.integers(0, ty.size, size=(resamples, ty.size))
+    r = np.array(
+        [ratio(_median_or_inf(tx[a], ex[a]), _median_or_inf(ty[b], ey[b])) for a, b in zip(ix, iy, strict=True)]
+    )
+    unknown = np.isnan(r)
+    lo = float(np.quantile(np.where(unknown, 0.0, r), alpha, method="inverted_cdf"))
+    hi = float(np.quantile(np.where(unknown, math.inf, r), 1.0 - alpha, method="inverted_cdf"))
+    return Equivalence(
+        estimate=point,
+        interval=(lo, hi),
+        margin=(low, high),
+        p_low=float(np.mean(unknown | (r <= low))),
+        p_high=float(np.mean(unknown | (r >= high))),
+        alpha=alpha,
+    )

@@ -1,12 +1,14 @@
 """Statistics, as pure functions of arrays: seeded percentile-bootstrap intervals (independent, stratified, paired),
-per-column quantiles, the interquartile mean, intervals and tests of proportions (Clopper-Pearson, Wilson, Fisher)
-and exact paired tests (sign, Wilcoxon signed-rank). Times that may be right-censored: ``censored``."""
+per-column quantiles, the interquartile mean, intervals and tests of proportions (Clopper-Pearson, Wilson, Fisher,
+Newcombe's interval of a difference and its equivalence test) and exact paired tests (sign, Wilcoxon
+signed-rank). Times that may be right-censored: ``censored``."""
 
 from __future__ import annotations
 
 import math
 from collections.abc import Callable, Sequence
 from statistics import NormalDist
+from typing import NamedTuple
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -121,6 +123,94 @@ def fisher_exact(k1: int, n1: int, k2: int, n2: int) -> float:
     obs = weight[k1]
     tail = sum(w for w in weight.values() if w * 10**7 <= obs * (10**7 + 1))  # w <= obs * (1 + 1e-7), in integers
     return min(1.0, tail / math.comb(n1 + n2, total))
+
+
+def newcombe_difference(k1: int, n1: int, k2: int, n2: int, level: float = CI_LEVEL) -> tuple[float, float]:
+    """The interval of the difference of rates k1/n1 - k2/n2 from the two Wilson intervals (Newcombe 1998,
+    Stat. Med. 17:873, method 10, the "hybrid score" interval): with (l_i, u_i) the Wilson interval of rate p_i at
+    ``level``, ``(d - sqrt((p1 - l1)^2 + (u2 - p2)^2), d + sqrt((u1 - p1)^2 + (p2 - l2)^2))``, d = p1 - p2. Unlike
+    the Wald interval it stays inside [-1, 1] and keeps a width at 0/n and n/n."""
+    l1, u1 = wilson(k1, n1, level)
+    l2, u2 = wilson(k2, n2, level)
+    p1, p2 = k1 / n1, k2 / n2
+    d = p1 - p2
+    return d - math.sqrt((p1 - l1) ** 2 + (u2 - p2) ** 2), d + math.sqrt((u1 - p1) ** 2 + (p2 - l2) ** 2)
+
+
+class Equivalence(NamedTuple):
+    """Two one-sided tests (TOST, Schuirmann 1987, J. Pharmacokin. Biopharm. 15:657) of an effect theta against
+    the margins ``(low, high)``: H0_low theta <= low and H0_high theta >= high, each at ``alpha``. Rejecting
+    both (``equivalent``) is the same as the ``1 - 2 alpha`` interval lying inside the margins; each one alone is
+    a non-inferiority claim on its side."""
+
+    estimate: float
+    interval: tuple[float, float]
+    """The ``1 - 2 alpha`` two-sided interval: its ends are the two one-sided ``1 - alpha`` bounds."""
+    margin: tuple[float, float]
+    p_low: float
+    """p of H0_low (theta <= margin[0])."""
+    p_high: float
+    """p of H0_high (theta >= margin[1])."""
+    alpha: float
+
+    @property
+    def above_low(self) -> bool:
+        """theta > margin[0] is shown at ``alpha``."""
+        return self.p_low < self.alpha
+
+    @property
+    def below_high(self) -> bool:
+        """theta < margin[1] is shown at ``alpha``."""
+        return self.p_high < self.alpha
+
+    @property
+    def equivalent(self) -> bool:
+        return self.above_low and self.below_high
+
+    @property
+    def p(self) -> float:
+        """The TOST p: the larger of the two."""
+        return max(self.p_low, self.p_high)
+
+
+def _lower_bound(k1: int, n1: int, k2: int, n2: int, a: float) -> float:
+    """The one-sided lower confidence bound of k1/n1 - k2/n2 at confidence 1 - a, for a in (0, 1): the lower end
+    of Newcombe's two-sided 1 - 2a interval for a <= 1/2, the upper end of the 2a - 1 one above (one increasing
+    family of bounds, the point estimate at a = 1/2)."""
+    if a <= 0.5:
+        return newcombe_difference(k1, n1, k2, n2, 1.0 - 2.0 * a)[0]
+    return newcombe_difference(k1, n1, k2, n2, 2.0 * a - 1.0)[1]
+
+
+def _inverted_p(k1: int, n1: int, k2: int, n2: int, margin: float) -> float:
+    """p of H0: p1 - p2 <= margin, by inverting the bounds: the smallest a whose 1 - a lower bound exceeds
+    ``margin`` (bisection to 2^-50; 0.0 and 1.0 at the ends)."""
+    lo, hi = 0.0, 1.0
+    for _ in range(50):
+        mid = (lo + hi) / 2
+        if _lower_bound(k1, n1, k2, n2, mid) > margin:
+            hi = mid
+        else:
+            lo = mid
+    return hi
+
+
+def tost_proportions(k1: int, n1: int, k2: int, n2: int, margin: float, alpha: float = 0.05) -> Equivalence:
+    """TOST that the rates differ by less than ``margin``, on d = k1/n1 - k2/n2 with Newcombe's hybrid score
+    bounds (:func:`newcombe_difference`): the interval is the ``1 - 2 alpha`` one, and each p is the smallest
+    level at which that side's one-sided bound clears its margin (the test that inverts the interval)."""
+    if n1 < 1 or n2 < 1 or not (0 <= k1 <= n1 and 0 <= k2 <= n2):
+        raise ValueError(f"{k1}/{n1} vs {k2}/{n2}: need 0 <= k <= n and n >= 1")
+    if not 0 < margin <= 1 or not 0 < alpha < 0.5:
+        raise ValueError(f"margin={margin}, alpha={alpha}: need 0 < margin <= 1 and 0 < alpha < 0.5")
+    return Equivalence(
+        estimate=k1 / n1 - k2 / n2,
+        interval=newcombe_difference(k1, n1, k2, n2, 1.0 - 2.0 * alpha),
+        margin=(-margin, margin),
+        p_low=_inverted_p(k1, n1, k2, n2, -margin),
+        p_high=_inverted_p(k2, n2, k1, n1, -margin),  # d >= m is -d <= -m: the arms swapped
+        alpha=alpha,
+    )
 
 
 def holm(ps: list[float]) -> list[float]:
