@@ -7,7 +7,7 @@ SEEDS    ?= 20
 LAUNCHER ?= joblib
 BATCHED  ?= 1
 
-.PHONY: install train test test-all test-tune test-slurm test-ray slurm-up slurm-down ray-up ray-down lint tensorboard table2 extensions study tune faults bench clean
+.PHONY: install train test test-all test-tune test-slurm test-ray slurm-up slurm-down ray-up ray-down lint tensorboard table2 extensions study tune faults bench peer clean
 
 install: $(STAMP)
 
@@ -119,6 +119,14 @@ faults: install
 bench: install
 	$(PY) -m pip install -q -e '.[dev,bench]'
 	$(PY) -m experiments.bench.run $(ARGS)
+
+# Learning outcomes against Stable-Baselines3's DQN (the bench extra) on ring30 at mu = 0, 20 seeds a side, as
+# pre-registered in experiments/peer/design.md: experiments/peer/ (runs.csv, report.md; docs/peer.md). Restartable;
+# PEER_ARGS="--seeds 2 --budget 3000" is a smoke run (its report beside its runs).
+PEER_ARGS ?=
+peer: install
+	$(PY) -m pip install -q -e '.[dev,bench]'
+	$(PY) -m experiments.peer $(PEER_ARGS)
 
 # TensorBoard on HOST:PORT (this machine only by default: HOST=0.0.0.0 serves every interface).
 PORT ?= 6006

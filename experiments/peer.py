@@ -260,11 +260,12 @@ def _shortfall(a: dict[str, Any]) -> list[str]:
             f"{c.margin[0]:+.2f} (p = {c.p_low:.3g} for H0 d <= {c.margin[0]:+.2f}); {where}."
         )
     if not r.below_high:
-        where = (
-            "the ratio itself is past the margin: the project takes longer to its first loop"
-            if not r.estimate < r.margin[1]
-            else "the ratio itself is inside the margin, its interval is not: too few seeds for this spread"
-        )
+        if math.isnan(r.estimate):
+            where = "both medians are held by runs that never looped: the budget is too short to tell"
+        elif r.estimate >= r.margin[1]:
+            where = "the ratio itself is past the margin: the project takes longer to its first loop"
+        else:
+            where = "the ratio itself is inside the margin, its interval is not: too few seeds for this spread"
         lines.append(
             f"- Steps to the first greedy loop: the interval's upper end {_num(r.interval[1])} is past the margin "
             f"{r.margin[1]:g} (by a factor {_num(r.interval[1] / r.margin[1])}; p = {r.p_high:.3g} for H0 "
@@ -382,7 +383,7 @@ def versions() -> str:
 
 def update_meta(path: Path, walls: dict[str, float], jobs: int) -> dict[str, Any]:
     """The runs' wall time across invocations (jobs run now added to those before), the CPU and versions."""
-    meta = json.loads(path.read_text()) if path.exists() else {"jobs_wall_s": {}, "wall_s": 0.0}
+    meta: dict[str, Any] = json.loads(path.read_text()) if path.exists() else {"jobs_wall_s": {}, "wall_s": 0.0}
     if walls:
         meta["jobs_wall_s"].update({k: v for k, v in walls.items() if k != "all"})
         meta["wall_s"] += walls["all"]

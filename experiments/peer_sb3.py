@@ -123,8 +123,9 @@ def greedy_checks(cfg: Config) -> Any:
             self.pending: int | None = None  # the env step of a check waiting for SB3's learning step
 
         def policy(self, obs: np.ndarray) -> int:
+            policy: Any = self.model.policy  # a DQNPolicy: its q_net is the online network
             with torch.no_grad():
-                q = self.model.policy.q_net(torch.as_tensor(obs, dtype=torch.float32).unsqueeze(0))
+                q = policy.q_net(torch.as_tensor(obs, dtype=torch.float32).unsqueeze(0))
             return int(q.argmax(dim=1).item())
 
         def patrol(self) -> Any:
