@@ -246,6 +246,8 @@ def _share(k: int, n: int, ci: tuple[float, float]) -> str:
 
 def _shortfall(a: dict[str, Any]) -> list[str]:
     """What the goal misses, measure by measure: by how much, and whether the estimate or only the interval."""
+    from dqn_patrol.analysis.stats import seeds_for_noninferiority
+
     lines = []
     c, r = a["completion"], a["ratio"]
     if not c.above_low:
@@ -255,6 +257,10 @@ def _shortfall(a: dict[str, Any]) -> list[str]:
             if c.estimate <= c.margin[0]
             else "the difference itself is inside the margin, its interval is not: too few seeds for this spread"
         )
+        p, q = a["arms"]["project"], a["arms"]["sb3"]
+        need = seeds_for_noninferiority(p["completed"], p["n"], q["completed"], q["n"], -c.margin[0], alpha=c.alpha)
+        if need is not None:
+            where += f" (at the measured rates about {need} seeds a side would show it with power 0.8)"
         lines.append(
             f"- Final greedy completion: the interval's lower end {c.interval[0]:+.3f} is {gap:.3f} below the margin "
             f"{c.margin[0]:+.2f} (p = {c.p_low:.3g} for H0 d <= {c.margin[0]:+.2f}); {where}."

@@ -8,7 +8,7 @@ import importlib.util
 
 import pytest
 
-from dqn_patrol.analysis.stats import tost_proportions
+from dqn_patrol.analysis.stats import seeds_for_noninferiority, tost_proportions
 from dqn_patrol.config import ConfigError, compose_run
 from experiments import peer, peer_sb3
 
@@ -66,6 +66,14 @@ def test_report_of_a_worse_project_says_where_and_by_how_much(tmp_path):
     assert f"lower end {c.interval[0]:+.3f} is {c.margin[0] - c.interval[0]:.3f} below the margin" in text
     assert "the difference itself is past the margin" in text  # 6/20 - 19/20 = -0.65
     assert "the ratio itself is past the margin" in text
+
+
+def test_report_of_a_noisy_tie_says_the_seeds_are_too_few(tmp_path):
+    firsts = [10000 + 1000 * s for s in range(20)]
+    rows = _roundtrip(tmp_path, _rows("project", 9, firsts) + _rows("sb3", 10, firsts))
+    text = peer.build_report(rows, META, resamples=300)
+    need = seeds_for_noninferiority(9, 20, 10, 20, peer.COMPLETION_MARGIN)
+    assert "too few seeds for this spread" in text and f"about {need} seeds a side" in text
 
 
 def test_report_names_an_undefined_ratio(tmp_path):

@@ -28,6 +28,7 @@ from dqn_patrol.analysis.stats import (
     iqm,
     newcombe_difference,
     paired_median_ratio,
+    seeds_for_noninferiority,
     sign_test,
     small_sample_warning,
     stratified_bootstrap_ci,
@@ -361,3 +362,9 @@ def test_km_median_ratio_tost_counts_a_censored_median_against_the_claim():
     assert math.isinf(res.estimate) and not res.below_high and math.isinf(res.interval[1])
     both = km_median_ratio_tost((t, e), (t, e), (0.5, 2.0), resamples=500)
     assert math.isnan(both.estimate) and not both.above_low and not both.below_high
+
+
+def test_seeds_for_noninferiority_by_hand():
+    # p1 = p2 = 0.5, margin 0.25: (1.6449 + 0.8416)^2 (0.25 + 0.25) / 0.25^2 = 6.183 * 8 = 49.5 -> 50
+    assert seeds_for_noninferiority(10, 20, 10, 20, 0.25) == 50
+    assert seeds_for_noninferiority(5, 20, 12, 20, 0.25) is None  # -0.35: past the margin

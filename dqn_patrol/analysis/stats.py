@@ -386,3 +386,20 @@ def seeds_for_power_proportions(
     if p1 == p2:
         return None
     return max(2, math.ceil(_z_sum(level, power) ** 2 * (p1 * (1 - p1) + p2 * (1 - p2)) / (p1 - p2) ** 2))
+
+
+def seeds_for_noninferiority(
+    k1: int, n1: int, k2: int, n2: int, margin: float, *, alpha: float = 0.05, power: float = POWER
+) -> int | None:
+    """Seeds per arm for a one-sided test at ``alpha`` to show p1 - p2 > -margin with probability ``power`` if the
+    true rates were the measured ones (the normal approximation, Chow, Shao & Wang 2008, Sample Size Calculations
+    in Clinical Research, sec. 4.2: n = (z_{1-alpha} + z_{power})^2 (p1 q1 + p2 q2) / (p1 - p2 + margin)^2);
+    ``None`` when the measured difference is at or past the margin (no number of seeds shows it then)."""
+    if not n1 or not n2:
+        return None
+    p1, p2 = k1 / n1, k2 / n2
+    gap = p1 - p2 + margin
+    if gap <= 0:
+        return None
+    z = NormalDist().inv_cdf(1 - alpha) + NormalDist().inv_cdf(power)
+    return max(2, math.ceil(z * z * (p1 * (1 - p1) + p2 * (1 - p2)) / gap**2))
