@@ -240,6 +240,19 @@ def _num(x: float, digits: int = 2) -> str:
     return "inf" if math.isinf(x) else ("undefined" if math.isnan(x) else f"{x:.{digits}f}")
 
 
+def _p(p: float, resamples: int | None = None) -> str:
+    """A p-value; a bootstrap p of 0 is below one resample's share."""
+    return f"< {1 / resamples:.2g}" if resamples and p == 0 else f"{p:.3g}"
+
+
+def _counts(xs: list[int]) -> str:
+    return ", ".join(f"{x:,}" for x in xs)
+
+
+def _yes(flag: bool) -> str:
+    return "yes" if flag else "no"
+
+
 def _share(k: int, n: int, ci: tuple[float, float]) -> str:
     return f"{k}/{n} ({k / n:.0%}) [{ci[0]:.0%}, {ci[1]:.0%}]"
 
@@ -295,8 +308,8 @@ def build_report(rows: list[dict[str, Any]], meta: dict[str, Any], *, resamples:
         f"`design.md` at commit {meta['design']} (settings, budget, measures, margins). Trained on "
         f"{meta['cpu']}; {meta['versions']}. Wall time: {meta['wall']}.",
         "",
-        f"Budget: {a['budget']:,} env steps a run ({', '.join(map(str, p['learning_steps']))} learning steps on the "
-        f"project's side, {', '.join(map(str, s['learning_steps']))} on SB3's). Final greedy loop: the greedy patrol "
+        f"Budget: {a['budget']:,} env steps a run ({_counts(p['learning_steps'])} learning steps on the project's "
+        f"side, {_counts(s['learning_steps'])} on SB3's). Final greedy loop: the greedy patrol "
         "with the last weights completes the loop (Wilson 95% interval). First greedy loop: env steps to the first "
         "greedy patrol that completes it, checked where the project's loop checks; runs without one are censored at "
         "the budget (Kaplan-Meier quartiles; censored: the quartile is held by runs that never looped).",
@@ -317,14 +330,15 @@ def build_report(rows: list[dict[str, Any]], meta: dict[str, Any], *, resamples:
         "",
         f"## Equivalence tests (TOST, alpha = {ALPHA} each side: the {1 - 2 * ALPHA:.0%} interval inside the margin)",
         "",
-        "| measure | project vs SB3 | 90% interval | margin | p (H0 below) | p (H0 above) | equivalent |",
-        "|---|---|---|---|---|---|---|",
+        "| measure | project vs SB3 | 90% interval | margin | p (H0 below) | p (H0 above) | equivalent | "
+        "project not worse by the margin |",
+        "|---|---|---|---|---|---|---|---|",
         f"| final greedy completion, difference of shares (Newcombe) | {c.estimate:+.3f} | "
-        f"[{c.interval[0]:+.3f}, {c.interval[1]:+.3f}] | ±{c.margin[1]:g} | {c.p_low:.3g} | {c.p_high:.3g} | "
-        f"{'yes' if c.equivalent else 'no'} |",
+        f"[{c.interval[0]:+.3f}, {c.interval[1]:+.3f}] | ±{c.margin[1]:g} | {_p(c.p_low)} | {_p(c.p_high)} | "
+        f"{_yes(c.equivalent)} | {_yes(c.above_low)} |",
         f"| env steps to the first loop, ratio of KM medians (bootstrap) | {_num(r.estimate)} | "
-        f"[{_num(r.interval[0])}, {_num(r.interval[1])}] | [{r.margin[0]:g}, {r.margin[1]:g}] | {r.p_low:.3g} | "
-        f"{r.p_high:.3g} | {'yes' if r.equivalent else 'no'} |",
+        f"[{_num(r.interval[0])}, {_num(r.interval[1])}] | [{r.margin[0]:g}, {r.margin[1]:g}] | "
+        f"{_p(r.p_low, resamples)} | {_p(r.p_high, resamples)} | {_yes(r.equivalent)} | {_yes(r.below_high)} |",
         "",
         f"Goal, the project equivalent to SB3's DQN within the margins or better (completion difference shown above "
         f"{c.margin[0]:+g} and steps ratio shown below {r.margin[1]:g}): {goal}. Equivalent on both measures: "
