@@ -108,14 +108,14 @@ def greedy_checks(cfg: Config) -> Any:
     from stable_baselines3.common.callbacks import BaseCallback
 
     from dqn_patrol.patrol import greedy_patrol
-    from dqn_patrol.run.loop import make_env
+    from dqn_patrol.run.loop import make_patrol_env
 
     a, t = cfg.agent, cfg.train
 
     class GreedyChecks(BaseCallback):
         def __init__(self) -> None:
             super().__init__()
-            self.eval_env = make_env(cfg)  # greedy patrols run here, never disturbing the training curriculum
+            self.eval_env = make_patrol_env(cfg)  # greedy patrols run here, never disturbing the training curriculum
             self.episodes = 0
             self.checks = 0
             self.first_env_step: int | None = None
@@ -173,11 +173,11 @@ def run(cfg: Config, seed: int) -> dict[str, Any]:
     from stable_baselines3 import DQN
     from stable_baselines3.common.logger import Logger
 
-    from dqn_patrol.run.loop import make_env
+    from dqn_patrol.run.loop import make_patrol_env
 
     torch.set_num_threads(1)  # as the project's loop
     budget = int(cfg.train.max_env_steps)  # type: ignore[arg-type]
-    model = DQN("MlpPolicy", make_env(cfg), **sb3_kwargs(cfg, seed))
+    model = DQN("MlpPolicy", make_patrol_env(cfg), **sb3_kwargs(cfg, seed))
     model.set_logger(Logger(folder=None, output_formats=[]))  # records nothing, creates no directory
     checks = greedy_checks(cfg)
     started = time.perf_counter()
