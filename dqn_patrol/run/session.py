@@ -336,6 +336,7 @@ class Session:
                 "metrics": result,
                 "seeds": {str(seed.cfg.seed): self.seed_state(j, seed, finished=True)},
             }
+            seed.writer.flush()  # every TensorBoard point on disk first: a kill after the next line loses none
             save_checkpoint(seed.run_dir / CHECKPOINT, state)
             write_results(seed.run_dir, p.losses, result)
             (seed.run_dir / FAILED).unlink(missing_ok=True)  # an earlier attempt's divergence, now trained again
