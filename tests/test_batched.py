@@ -90,6 +90,9 @@ def test_seed_dirs_hold_a_run_each_that_evaluate_loads(tmp_path):
         if m["seed"] == 0:  # the same seed's curves, tag by tag (segment and mu included)
             assert [e.value for e in acc.Scalars("train/mu")] == [pytest.approx(1e-6), 0.0]
             for tag in acc.Tags()["scalars"]:
+                if tag == "train/env_steps_per_s":  # a wall-clock rate: its steps only (a batch runs two seeds)
+                    assert [e.step for e in acc.Scalars(tag)] == [e.step for e in single_acc.Scalars(tag)]
+                    continue
                 assert [(e.step, e.value) for e in acc.Scalars(tag)] == [
                     (e.step, e.value) for e in single_acc.Scalars(tag)
                 ], tag
