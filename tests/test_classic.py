@@ -49,3 +49,25 @@ def test_the_report_computes_each_cell_from_its_runs(tmp_path):
 def test_bad_arguments_are_one_line(capsys):
     with pytest.raises(SystemExit, match="unknown pong"):
         main(["--presets", "pong", "--report-only"])
+
+
+def test_the_readmes_figures_against_others_are_the_reports():
+    """Every number of the README's "Against others' results" bullets is in the report it names."""
+    import re
+
+    from tests.conftest import ROOT
+
+    readme = (ROOT / "README.md").read_text()
+    section = readme.split("Against others' results:", 1)[1].split("How fast:", 1)[0]
+    bullets = [b for b in section.split("\n- ") if b.strip()]
+    assert len(bullets) == 2
+    for bullet in bullets:
+        report = re.search(r"`(experiments/\S+\.md)`", bullet)
+        assert report, bullet
+        text = (ROOT / report.group(1)).read_text() + (ROOT / "experiments/classic/peers.csv").read_text()
+        design = ROOT / "experiments/peer/design.md"
+        text += design.read_text() if design.is_file() else ""
+        for number in re.findall(r"(?<![\w.])[-+]?\d[\d,]*(?:\.\d+)?", bullet.replace("`", " ")):
+            if number in ("2", "0"):  # "2x", "mu = 0": words, not figures
+                continue
+            assert number in text, f"{number} of the README is not in {report.group(1)}"
