@@ -85,9 +85,10 @@ def run_cells(cells: list[Cell], seeds: int, runs: Path, jobs: int) -> dict[str,
         for cell, rc, wall, last in pool.map(lambda c: train_cell(c, seeds, runs), todo):
             key = f"{cell.preset}/{cell.algo}"
             print(f"{key}: {'done' if rc == 0 else f'FAILED ({last})'} in {wall:.0f} s", flush=True)
-            if rc == 0:
+            if rc == 0:  # read again: another runner on the same dir may have added its cells
+                timing = json.loads(timing_path.read_text()) if timing_path.is_file() else {}
                 timing[key] = timing.get(key, 0.0) + wall
-                tmp = timing_path.with_suffix(".tmp")
+                tmp = timing_path.with_suffix(f".{os.getpid()}.tmp")
                 tmp.write_text(json.dumps(timing, indent=2, sort_keys=True))
                 os.replace(tmp, timing_path)
             else:
