@@ -7,6 +7,10 @@ training has taken the same number of env and learning steps, so learning, the T
 schedule happen for all at the same step. A seed stops on its own budget, on a completed greedy patrol or at
 ``max_env_steps``; its results are written then and it leaves the batch.
 
+The env is the paper's patrol env (its array form for K > 1) or any Gymnasium env of ``env.id``
+(:mod:`dqn_patrol.env.gym_rows`: one env per seed, no mu and no loop); every ``train.eval_period`` env steps the
+seeds' greedy policies are scored (:mod:`dqn_patrol.run.evaluation`).
+
 This module is the algorithm: :class:`Training` builds the seeds (Algorithm 1's initialisation) and
 ``Training._loop`` is the loop. The run's files and its life round the loop (start and resume, checkpoints,
 signals, stops and results, the progress bar) are :class:`~dqn_patrol.run.session.Session`'s.

@@ -110,7 +110,7 @@ def log_learn(
     wall second (``steps_per_s``) where the loop has a figure."""
     w, t = p.window, cfg.train
     w["loss"] += loss
-    w["q"] = w.get("q", 0.0) + q_taken
+    w["q"] += q_taken
     w["n"] += 1
     if step % t.log_every == 0:
         writer.add_scalar("train/loss", w["loss"] / w["n"], x)
