@@ -159,7 +159,10 @@ def evaluate(
     if not is_patrol(cfg):
         if epsilon:
             raise ConfigError(f"epsilon={epsilon}: a Gymnasium env's run is evaluated greedily (epsilon 0)")
-        return _evaluate_gym(policy, episodes, out or (path if path.is_dir() else path.parent) / "episode.gif", gif)
+        played = _evaluate_gym(policy, episodes, out or (path if path.is_dir() else path.parent) / "episode.gif", gif)
+        if policy.env_steps is not None:
+            played |= {"seed": cfg.seed, "unfinished_at_env_step": policy.env_steps}
+        return played
     rng = np.random.default_rng(seed)
     # The first patrol is recorded for the GIF; with epsilon = 0 every patrol is that one (nothing is random).
     first = greedy_patrol(env, policy.act, record=gif, epsilon=epsilon, rng=rng)
@@ -238,7 +241,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--episodes", type=int, default=1, help="patrols from S (default 1)")
     parser.add_argument("--epsilon", type=float, default=0.0, help="random-action probability (default 0: greedy)")
     parser.add_argument("--seed", type=int, default=0, help="seeds the random actions")
-    parser.add_argument("--out", type=Path, default=None, help="where to write the route figure")
+    parser.add_argument("--out", type=Path, default=None, help="the route figure (a Gymnasium run: the --gif file)")
     parser.add_argument("--gif", action="store_true", help="also write patrol.gif, the patrol step by step")
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--unfinished", action="store_true", help="evaluate a run still training, as saved")

@@ -55,6 +55,10 @@ class Cell:
     def run_dir(self, runs: Path) -> Path:
         return runs / self.preset / self.algo
 
+    def seed_dir(self, runs: Path, seed: int, seeds: int) -> Path:
+        """Seed ``seed``'s run dir: the cell's own with one seed, else its ``seed<s>`` (a batch's layout)."""
+        return self.run_dir(runs) if seeds == 1 else self.run_dir(runs) / f"seed{seed}"
+
 
 def train_cell(cell: Cell, seeds: int, runs: Path) -> tuple[Cell, int, float, str]:
     """Train (or report) one cell in its own process: (cell, exit status, wall seconds, last stderr line)."""
@@ -68,7 +72,7 @@ def train_cell(cell: Cell, seeds: int, runs: Path) -> tuple[Cell, int, float, st
 
 
 def cell_finished(cell: Cell, seeds: int, runs: Path) -> bool:
-    return all((cell.run_dir(runs) / f"seed{s}" / "metrics.json").is_file() for s in range(seeds))
+    return all((cell.seed_dir(runs, s, seeds) / "metrics.json").is_file() for s in range(seeds))
 
 
 def run_cells(cells: list[Cell], seeds: int, runs: Path, jobs: int) -> dict[str, float]:
@@ -105,7 +109,7 @@ def read_runs(cells: list[Cell], seeds: int, runs: Path) -> list[dict[str, Any]]
     rows = []
     for cell in cells:
         for s in range(seeds):
-            path = cell.run_dir(runs) / f"seed{s}" / "metrics.json"
+            path = cell.seed_dir(runs, s, seeds) / "metrics.json"
             if path.is_file():
                 m = json.loads(path.read_text())
                 rows.append({"preset": cell.preset, "algo": cell.algo, **m})
@@ -292,7 +296,7 @@ def curves_figure(cells: list[Cell], seeds: int, runs: Path, presets: list[str])
     fig, axes = plt.subplots(1, len(shown), figsize=(4.2 * len(shown), 3.4), squeeze=False)
     for ax, preset in zip(axes[0], shown, strict=True):
         for cell in (c for c in cells if c.preset == preset and cell_finished(c, seeds, runs)):
-            curves = [eval_curve(cell.run_dir(runs) / f"seed{s}") for s in range(seeds)]
+            curves = [eval_curve(cell.seed_dir(runs, s, seeds)) for s in range(seeds)]
             steps = sorted(set.intersection(*(set(c) for c in curves)))
             mat = np.array([[c[x] for x in steps] for c in curves])
             mid, lo, hi = [], [], []

@@ -173,6 +173,7 @@ def test_the_cli_trains_a_gymnasium_env_and_evaluates_it(tmp_path):
     ("override", "words"),
     [
         ("env.id=NoSuchEnv-v0", ["env.id=NoSuchEnv-v0", "NoSuchEnv"]),
+        ("env.id=no_such_module:Env-v0", ["env.id=no_such_module:Env-v0", "no_such_module"]),
         ("env.id=Pendulum-v1", ["env.id=Pendulum-v1", "Discrete actions"]),
         ("env.id=Blackjack-v1", ["env.id=Blackjack-v1", "a Box of numbers"]),
         ("mu=0.5", ["mu=0.5", "patrol env's bonus"]),

@@ -18,7 +18,7 @@ import numpy as np
 
 from dqn_patrol.env.checks import SettingError
 
-EVAL_SEED = 2**31  # evaluation episode i starts from reset(seed=EVAL_SEED + i): never a training seed's first
+EVAL_SEED = 2**31  # evaluation episode i starts from reset(seed=EVAL_SEED + i): above the usual training seeds
 
 
 def make_gym(env_id: str, render_mode: str | None = None) -> Any:
@@ -33,8 +33,9 @@ def make_gym(env_id: str, render_mode: str | None = None) -> Any:
     except gymnasium.error.DependencyNotInstalled as err:
         first = str(err).splitlines()[0] if str(err) else "a dependency is missing"
         raise SettingError(f"{key}={env_id}: {first} (`make classic` installs the classic extra)") from None
-    except gymnasium.error.Error as err:
-        raise SettingError(f"{key}={env_id}: {str(err).splitlines()[0]}") from None
+    except Exception as err:  # gymnasium's own errors, and an entry point's (env.id=module:Name-v0) ImportError
+        first = str(err).splitlines()[0] if str(err) else type(err).__name__
+        raise SettingError(f"{key}={env_id}: {first}") from None
     obs, act = env.observation_space, env.action_space
     if not isinstance(obs, spaces.Box) or not np.issubdtype(obs.dtype, np.number):
         env.close()

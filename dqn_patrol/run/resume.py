@@ -76,9 +76,15 @@ def check_identity(saved: dict[str, str] | None, cfg: Config, path: Path) -> Non
     now = identity(cfg)
     saved = saved if isinstance(saved, dict) else {}
     if saved.get("map") != now["map"] and not is_patrol(cfg):
-        raise ConfigError(
-            f"env.id={cfg.env.id}: {path} was trained on {saved.get('map')}, this is {now['map']}; use a new run dir"
+        trained = str(saved.get("map"))
+        if not trained.endswith(f": {cfg.env.id}"):
+            raise ConfigError(f"env.id={cfg.env.id}: {path} was trained on {trained}; use a new run dir")
+        # another Gymnasium version: a resume still replays the episode and refuses an env that moved
+        logging.getLogger(__name__).warning(
+            f"warning: {path} was trained with {trained.split(':')[0]}, this is "
+            f"{now['map'].split(':')[0]}; its numbers may not be this version's"
         )
+        saved = {**saved, "map": now["map"]}
     if saved.get("map") != now["map"]:
         raise ConfigError(
             f"env.map={cfg.env.map}: the map differs from the one {path} was trained on (edited in place?); "

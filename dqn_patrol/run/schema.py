@@ -75,9 +75,12 @@ def episode_cap(cfg: Config) -> int:
     """The most env steps of one episode: the patrol env's step cap, or a Gymnasium env's registered TimeLimit."""
     if is_patrol(cfg):
         return cfg.env.max_episode_steps
-    import gymnasium
+    from dqn_patrol.env.gym_rows import make_gym
 
-    return gymnasium.spec(cfg.env.id).max_episode_steps or 2**40  # no TimeLimit: only the env-step budget bounds it
+    env = make_gym(cfg.env.id)
+    env.close()
+    cap = env.spec.max_episode_steps if env.spec is not None else None
+    return cap or 2**40  # no TimeLimit: only the env-step budget bounds it
 
 
 def env_steps_budget(cfg: Config) -> int:
@@ -120,9 +123,10 @@ def losses_bound(cfg: Config) -> int:
 
 
 def events_bound(cfg: Config) -> int:
-    """An event file of tb/: at most 8 points a learning step (the loss, the episodes', the schedule's), each
-    well under 256 bytes."""
-    return SLACK_BYTES + 8 * 256 * learn_steps_budget(cfg)
+    """An event file of tb/: at most 12 points a learning step (the loss and mean Q, the episodes', the
+    schedule's, the rate) and 3 a periodic evaluation, each well under 256 bytes."""
+    evals = env_steps_budget(cfg) // cfg.train.eval_period + 1 if cfg.train.eval_period else 0
+    return SLACK_BYTES + 12 * 256 * learn_steps_budget(cfg) + 3 * 256 * evals
 
 
 def _rng_spec() -> dict[str, Any]:
