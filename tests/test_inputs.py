@@ -13,7 +13,7 @@ import pytest
 
 from dqn_patrol.config import ConfigError
 from tests.conftest import PYTHON, ROOT
-from tests.test_reliability import assert_precheck_error, train_cli
+from tests.test_reliability import assert_precheck_error, assert_refused_before_writing, train_cli
 from tests.test_run_files import SHORT, finished  # noqa: F401 (the fixture)
 
 
@@ -34,9 +34,7 @@ from tests.test_run_files import SHORT, finished  # noqa: F401 (the fixture)
     ],
 )
 def test_values_that_vanish_or_overflow_in_float32_are_refused_like_0(tmp_path, capsys, override, needle):
-    run = tmp_path / "run"
-    assert_precheck_error(capsys, [override, f"hydra.run.dir={run}"], needle)
-    assert not run.exists()
+    assert_refused_before_writing(tmp_path, capsys, override, needle)
 
 
 @pytest.mark.parametrize("case", ["a file", "under a file", "a symlink loop", "read-only", "unquoted comma"])

@@ -89,9 +89,16 @@ def assert_precheck_error(capsys: pytest.CaptureFixture[str], argv: list[str], *
     ],
 )
 def test_bad_values_get_a_one_line_error_and_no_result(tmp_path, capsys, override, needle):
+    assert_refused_before_writing(tmp_path, capsys, override, needle)
+
+
+def assert_refused_before_writing(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], override: str, needle: str
+) -> None:
+    """``override`` is refused in one line naming ``needle``, before Hydra made the run directory."""
     run = tmp_path / "run"
     assert_precheck_error(capsys, [override, f"hydra.run.dir={run}"], needle)
-    assert not run.exists()  # refused before Hydra made the run directory: nothing half-written
+    assert not run.exists()  # nothing half-written
 
 
 @pytest.mark.parametrize(

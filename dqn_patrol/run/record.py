@@ -131,6 +131,12 @@ def log_learn(
         w["ret"], w["len"], w["eps"] = 0.0, 0, 0
 
 
+def final_loss(p: Progress) -> float | None:
+    """Table 2's "loss function": the mean loss of the last FINAL_LOSS_WINDOW learning steps (None before any)."""
+    window = p.losses[-FINAL_LOSS_WINDOW:]
+    return float(np.mean(window)) if window else None
+
+
 def metrics(
     cfg: Config, p: Progress, learn_steps: int, final: PatrolResult, obs_dim: int, segments: int
 ) -> dict[str, Any]:
@@ -138,7 +144,6 @@ def metrics(
 
     ``segments`` is the env's: a map with N waypoints has N + 1 (the last back to S), whatever ``env.segments`` says.
     """
-    window = p.losses[-FINAL_LOSS_WINDOW:]
     losses = np.asarray(p.losses)
     converged = convergence_step(losses)  # Table 2's "convergence steps", read off the loss curve
     return {
@@ -151,7 +156,7 @@ def metrics(
         "observation": cfg.env.observation,
         "operation_time_s": round(p.elapsed_s, 3),
         "total_training_steps": learn_steps,
-        "final_loss": float(np.mean(window)) if window else None,
+        "final_loss": final_loss(p),
         "convergence_step": converged,
         "loss_at_convergence": loss_at_convergence(losses, converged),
         "exploring_loops": p.exploring_loops,
@@ -185,7 +190,6 @@ def gym_metrics(
 ) -> dict[str, Any]:
     """``metrics.json`` of a seed trained on a Gymnasium env: the final weights' score and the best evaluated
     weights' (``scores``: their mean and standard deviation over train.score_episodes greedy episodes)."""
-    window = p.losses[-FINAL_LOSS_WINDOW:]
     final, best = scores["final"], scores.get("best")
     return {
         "seed": cfg.seed,
@@ -193,7 +197,7 @@ def gym_metrics(
         "algo": cfg.algo,
         "operation_time_s": round(p.elapsed_s, 3),
         "total_training_steps": learn_steps,
-        "final_loss": float(np.mean(window)) if window else None,
+        "final_loss": final_loss(p),
         "env_steps": p.env_steps,
         "episodes": p.episode,
         "score_episodes": final["episodes"],
