@@ -74,7 +74,7 @@ PRETRAINED := pretrained/changeable_ring30
 pretrained: install
 	rm -rf $(PRETRAINED)
 	$(PY) -m dqn_patrol.train train.progress=false hydra.run.dir=$(PRETRAINED)
-	rm -rf $(PRETRAINED)/.hydra $(PRETRAINED)/.lock $(PRETRAINED)/tb $(PRETRAINED)/train.log
+	rm -rf $(PRETRAINED)/.hydra $(PRETRAINED)/.lock $(PRETRAINED)/events.out.tfevents.* $(PRETRAINED)/train.log
 
 # The DQN on classic control against RL Zoo's and CleanRL's figures (experiments/classic.py): every conf/zoo/
 # preset x dqn, rainbow_lite, rainbow, 20 seeds a cell, two cells at a time; restartable. The `classic` extra
@@ -126,8 +126,9 @@ test-ray: install
 	$(PY) -m pip install -q -e '.[dev,ray]'
 	$(PY) -m pytest -m ray
 
-# 200 runs with faults injected (SIGKILL, a corrupted checkpoint, a full disk), rerun until complete:
-# experiments/faults.txt. The full-disk fault needs root (a tmpfs mount); without it those jobs are killed instead.
+# 200 runs (50 jobs of 4 seeds) with a fault every other job, each of 8 kinds 3 times or more (a SIGKILL mid-run
+# or inside the final writes, a corrupted checkpoint, one swapped for a FIFO or a link, a full disk, a second writer
+# after the locks are deleted, a nested writer), rerun until complete: experiments/faults.txt. The full-disk fault needs root (a tmpfs mount); without it those jobs are killed instead.
 faults: install
 	$(PY) -m experiments.faults | tee experiments/faults.txt
 

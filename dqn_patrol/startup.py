@@ -9,8 +9,20 @@ from types import TracebackType
 _previous_hook = sys.excepthook
 
 
+def _caused_by_ctrl_c(value: BaseException | None) -> bool:
+    """Whether ``value`` is a KeyboardInterrupt or was raised while one was handled: a Ctrl-C inside a class body
+    being made surfaces as "RuntimeError: Error calling __set_name__" with the KeyboardInterrupt as its cause."""
+    seen: set[int] = set()
+    while value is not None and id(value) not in seen:
+        if isinstance(value, KeyboardInterrupt):
+            return True
+        seen.add(id(value))
+        value = value.__cause__ or value.__context__
+    return False
+
+
 def _interrupted(kind: type[BaseException], value: BaseException, tb: TracebackType | None) -> None:
-    if not issubclass(kind, KeyboardInterrupt):
+    if not _caused_by_ctrl_c(value):
         _previous_hook(kind, value, tb)
         return
     print("interrupted while starting: nothing was trained or saved; run the same command to start", file=sys.stderr)

@@ -3,12 +3,13 @@
 The run dir is named by the command (``outputs/<variant or constant mu>/<other overrides>/seed<seed>``), so
 running the same command again continues an interrupted run exactly and reports a finished one. Into it go
 ``metrics.json`` (docs/outputs.md), ``losses.npy`` (the loss of every learning step, the curve of Figures 7 and 8),
-TensorBoard events under ``tb/``, ``checkpoint.pt`` and ``train.log`` (one ``seed{s}/`` each for several seeds).
+TensorBoard's event files, ``checkpoint.pt`` and ``train.log`` (one ``seed{s}/`` each for several seeds).
 The loop itself is :mod:`dqn_patrol.run.loop`, the run dir's side of it :mod:`dqn_patrol.run.session`.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import signal
 import sys
@@ -25,6 +26,7 @@ from dqn_patrol.analysis.objective import objective
 from dqn_patrol.api import budget_note, check_run, claim_run_dir, end_line, quiet_print, start_line
 from dqn_patrol.config import (
     CONF_DIR,
+    Config,
     ConfigError,
     compose_run,
     describe_config_error,
@@ -33,6 +35,7 @@ from dqn_patrol.config import (
     validate,
 )
 from dqn_patrol.env.errors import SettingError
+from dqn_patrol.env.maps import BUILTIN_MAPS
 from dqn_patrol.run.checkpoint import CheckpointError, RunDirBusy
 from dqn_patrol.run.lock import RunDirError
 from dqn_patrol.run.loop import Training, make_env, train
@@ -60,11 +63,14 @@ def main(dcfg: DictConfig) -> float:
     """Train the run; return its :func:`~dqn_patrol.analysis.objective.objective`, the number a sweeper minimises."""
     from hydra.core.hydra_config import HydraConfig
     from hydra.types import RunMode
+    from hydra.utils import get_original_cwd
 
     multirun = HydraConfig.get().mode == RunMode.MULTIRUN
     run_dir = Path(HydraConfig.get().runtime.output_dir)
     try:
         cfg = settle(OmegaConf.to_object(dcfg))  # type: ignore[arg-type]
+        if HydraConfig.get().job.chdir:  # Hydra has moved into the run dir; a relative map path is the caller's
+            cfg = map_from(cfg, Path(get_original_cwd()))
         validate(cfg)
         say(start_line(cfg, run_dir))
         note = budget_note(cfg)
@@ -89,10 +95,17 @@ def main(dcfg: DictConfig) -> float:
         say(end_line(cfg, metrics))
     k = cfg.train.num_seeds
     where = run_dir if k == 1 else run_dir / f"seed{{{cfg.seed}..{cfg.seed + k - 1}}}"
-    say(f"results in {where}: metrics.json, losses.npy, tb/ (make tensorboard LOGDIR={run_dir})")
+    say(f"results in {where}: metrics.json, losses.npy, TensorBoard events (make tensorboard LOGDIR={run_dir})")
     value = objective(runs)
     log.info(f"objective {value:g}: {objective_name(runs)} over {k} seed{'s' if k > 1 else ''}")
     return value  # what hydra/sweeper=optuna minimises (Hydra's single-run mode ignores it)
+
+
+def map_from(cfg: Config, cwd: Path) -> Config:
+    """``cfg`` with a map file's relative path made absolute from ``cwd`` (the dir the command was run in)."""
+    if cfg.env.map in BUILTIN_MAPS or Path(cfg.env.map).is_absolute():
+        return cfg
+    return dataclasses.replace(cfg, env=dataclasses.replace(cfg.env, map=str(cwd / cfg.env.map)))
 
 
 def sweep_checks(overrides: list[str]) -> list[list[str]]:

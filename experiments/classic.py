@@ -40,7 +40,6 @@ PRESETS = ("cartpole", "acrobot", "mountaincar", "lunarlander")
 ALGOS = ("dqn", "rainbow_lite", "rainbow")
 SEEDS = 20
 ALGO_OVERRIDES = {"rainbow": ["agent.exploration_fraction=null", "agent.loss=mse"]}
-CURVE_RESAMPLES = 2000  # per eval step of the curves' intervals (the table's use stats.RESAMPLES)
 
 
 @dataclass(frozen=True)
@@ -156,15 +155,9 @@ def solved_threshold(env_id: str) -> float | None:
 
 def eval_curve(run_dir: Path) -> dict[int, float]:
     """A seed's periodic greedy evaluations (TensorBoard's eval/return), env step -> mean return."""
-    from tensorboard.backend.event_processing.event_file_loader import EventFileLoader
+    from dqn_patrol.analysis.curves import scalar_curves
 
-    points: dict[int, float] = {}
-    for f in sorted((run_dir / "tb").glob("events.out.tfevents.*")):
-        for e in EventFileLoader(str(f)).Load():
-            for v in e.summary.value:
-                if v.tag == "eval/return":
-                    points[e.step] = float(v.tensor.float_val[0] if v.HasField("tensor") else v.simple_value)
-    return points
+    return scalar_curves(run_dir, "eval/return").get("eval/return", {})
 
 
 def cpu_name() -> str:
@@ -288,7 +281,7 @@ def curves_figure(cells: list[Cell], seeds: int, runs: Path, presets: list[str])
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from dqn_patrol.analysis.stats import iqm, stratified_bootstrap_ci
+    from dqn_patrol.analysis.curves import CURVE_RESAMPLES, iqm_band
 
     shown = [p for p in presets if any(cell_finished(c, seeds, runs) for c in cells if c.preset == p)]
     if not shown:
@@ -297,14 +290,7 @@ def curves_figure(cells: list[Cell], seeds: int, runs: Path, presets: list[str])
     for ax, preset in zip(axes[0], shown, strict=True):
         for cell in (c for c in cells if c.preset == preset and cell_finished(c, seeds, runs)):
             curves = [eval_curve(cell.seed_dir(runs, s, seeds)) for s in range(seeds)]
-            steps = sorted(set.intersection(*(set(c) for c in curves)))
-            mat = np.array([[c[x] for x in steps] for c in curves])
-            mid, lo, hi = [], [], []
-            for j in range(len(steps)):
-                point, ci = stratified_bootstrap_ci([mat[:, j]], iqm, resamples=CURVE_RESAMPLES)
-                mid.append(point)
-                lo.append(ci[0] if ci else point)
-                hi.append(ci[1] if ci else point)
+            steps, mid, lo, hi = iqm_band(curves, resamples=CURVE_RESAMPLES)
             (line,) = ax.plot(steps, mid, label=cell.algo)
             ax.fill_between(steps, lo, hi, color=line.get_color(), alpha=0.2)
         ax.set_title(f"zoo={preset}")

@@ -3,12 +3,13 @@
 J jobs of S seeds each (J x S runs, 200 by default) train with ``train.checkpoint_every``; every few jobs gets
 a fault: a SIGKILL mid-run, a SIGKILL followed by a corrupted checkpoint, a full disk (a small tmpfs mounted
 on the job's dir, where the machine allows it: root on Linux), a second writer of the job's dir after its lock
-file is deleted, a nested writer (a single run in a seed dir of the running batch), or a SIGKILL followed by the
-checkpoint swapped for a FIFO or a link to /dev/zero. The second writers must be refused in one line while the
+file is deleted, a nested writer (a single run in a seed dir of the running batch), a SIGKILL followed by the
+checkpoint swapped for a FIFO or a link to /dev/zero, or a SIGKILL inside the final writes (just after the first
+finished checkpoint, losses.npy or metrics.json, in turn). The second writers must be refused in one line while the
 job trains on. The sweep is then run again as it is; a job whose checkpoint is refused (corrupt, or not a regular
 file) is deleted as its one-line error says and run once more. Printed: runs expected, faults injected, what each
 pass did, runs lost (0 expected), and, for every job killed or written beside, whether its runs equal a clean run
-of the same job in every metric but the times and in the loss curve.
+of the same job in every metric but the times, in the loss curve and in every TensorBoard point.
 """
 
 from __future__ import annotations
@@ -26,6 +27,8 @@ from pathlib import Path
 
 import numpy as np
 
+from experiments.final_kill import FINAL_WRITES
+
 KINDS = (
     "none",
     "sigkill",
@@ -35,8 +38,10 @@ KINDS = (
     "nested writer",
     "sigkill+fifo",
     "sigkill+devzero",
+    "sigkill in final writes",
 )
-EXACT = ("sigkill", "lock deleted", "nested writer")  # jobs whose runs must equal a clean run's
+# jobs whose runs must equal a clean run's: metrics, loss curves and every TensorBoard point
+EXACT = ("sigkill", "lock deleted", "nested writer", "sigkill in final writes")
 TIMES = ("operation_time_s", "first_greedy_loop_time_s")
 
 
@@ -125,8 +130,19 @@ def complete(run_dir: Path, seeds: int, first_seed: int) -> list[Path]:
     return good
 
 
+def kill_in_final_writes(args: list[str], write: str) -> bool:
+    """Run the job with the first of its end's writes ``write`` followed by a SIGKILL (experiments.final_kill);
+    True if it was killed there."""
+    proc = subprocess.run([args[0], "-m", "experiments.final_kill", write, *args[3:]], capture_output=True)
+    return proc.returncode == -signal.SIGKILL
+
+
 def same_runs(a: Path, b: Path) -> bool:
+    from dqn_patrol.analysis.curves import event_points
+
     for d in sorted(p.name for p in b.glob("seed*")):
+        if sorted(event_points(a / d)) != sorted(event_points(b / d)):
+            return False
         ma, mb = (json.loads((x / d / "metrics.json").read_text()) for x in (a, b))
         if {k: v for k, v in ma.items() if k not in TIMES} != {k: v for k, v in mb.items() if k not in TIMES}:
             return False
@@ -137,8 +153,8 @@ def same_runs(a: Path, b: Path) -> bool:
 
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(prog="python -m experiments.faults", description=__doc__.splitlines()[0])
-    parser.add_argument("--jobs", type=int, default=20)
-    parser.add_argument("--seeds", type=int, default=10)
+    parser.add_argument("--jobs", type=int, default=50)
+    parser.add_argument("--seeds", type=int, default=4)
     parser.add_argument("--steps", type=int, default=3000, help="env steps per run")
     parser.add_argument("--every", type=int, default=2, help="a fault every EVERY jobs")
     parser.add_argument("--out", type=Path, default=None, help="sweep dir (default: a temporary one, removed)")
@@ -174,6 +190,10 @@ def main(argv: list[str] | None = None) -> None:
                 else:
                     ckpt.symlink_to("/dev/zero")
             outcome = "killed"
+        elif kind == "sigkill in final writes":
+            write = FINAL_WRITES[faults[kind] % len(FINAL_WRITES)]  # each of the end's writes in turn
+            faults[kind] += kill_in_final_writes(a, write)
+            outcome = f"killed after writing {write}"
         elif kind in ("lock deleted", "nested writer"):
             held = second_writer(a, run_dir, nested=kind == "nested writer")
             faults[kind] += 1
@@ -234,7 +254,7 @@ def main(argv: list[str] | None = None) -> None:
     print(f"runs complete: {done}; lost: {expected - done}")
     print(
         "killed or written-beside jobs equal to a clean run of the same job (every metric but the times, the loss "
-        "curve): "
+        "curve, every TensorBoard point): "
         f"{exact}/{checked}"
     )
     print(f"took {time.time() - started:.0f} s")

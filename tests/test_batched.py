@@ -80,9 +80,9 @@ def test_seed_dirs_hold_a_run_each_that_evaluate_loads(tmp_path):
 
         from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
-        acc = EventAccumulator(str(run / "tb"))
+        acc = EventAccumulator(str(run))
         acc.Reload()
-        single_acc = EventAccumulator(str(tmp_path / "single" / "tb"))
+        single_acc = EventAccumulator(str(tmp_path / "single"))
         single_acc.Reload()
         assert set(acc.Tags()["scalars"]) == set(single_acc.Tags()["scalars"])
         # x = the env step: learning steps 25, 50, ... come every 5 env steps after the first 200

@@ -23,7 +23,7 @@ def fake_runs(root, cell: Cell) -> None:
         d.mkdir(parents=True)
         m = {"env_id": "CartPole-v1", "seed": s, "best_score": best, "final_score": final, "env_steps": 50000}
         (d / "metrics.json").write_text(json.dumps(m))
-        w = SummaryWriter(str(d / "tb"))
+        w = SummaryWriter(str(d))
         for x, v in ((2500, 20.0 + s), (5000, best)):
             w.add_scalar("eval/return", v, x)
         w.close()

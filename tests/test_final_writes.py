@@ -11,41 +11,25 @@ import sys
 import numpy as np
 import pytest
 
+from experiments.final_kill import FINAL_WRITES
 from tests.conftest import ROOT
 from tests.test_reliability import raw_points
 
 OVERRIDES = ["variant=dqn", "train.max_env_steps=1200", "train.stop_on_loop=false", "train.progress=false"]
 
-# Runs the CLI with one of the end's writes patched to SIGKILL the process just after it wrote its file.
-KILLER = """
-import os, signal, sys
-from dqn_patrol.run import checkpoint, record, session
-which = sys.argv.pop(1)
-def killing(write, name):
-    def wrapped(path, *args, **kwargs):
-        write(path, *args, **kwargs)
-        if path.name == name and (name != "checkpoint.pt" or args[0].get("finished")):
-            os.kill(os.getpid(), signal.SIGKILL)
-    return wrapped
-if which == "checkpoint.pt":
-    session.save_checkpoint = killing(checkpoint.save_checkpoint, which)
-elif which == "losses.npy":
-    record.write_npy = killing(checkpoint.write_npy, which)
-else:
-    record.write_json = killing(checkpoint.write_json, which)
-import runpy
-sys.argv = ["train", *sys.argv[1:]]
-runpy.run_module("dqn_patrol.train", run_name="__main__")  # python -m dqn_patrol.train, with the patch in place
-"""
-
 
 def run(args: list[str], killer: str | None = None) -> subprocess.CompletedProcess[str]:
-    head = [sys.executable, "-c", KILLER, killer] if killer else [sys.executable, "-m", "dqn_patrol.train"]
+    # the CLI, or the CLI with one of the end's writes patched to SIGKILL it just after it wrote its file
+    head = (
+        [sys.executable, "-m", "experiments.final_kill", killer]
+        if killer
+        else [sys.executable, "-m", "dqn_patrol.train"]
+    )
     return subprocess.run([*head, *args], cwd=ROOT, capture_output=True, text=True)
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("write", ["checkpoint.pt", "losses.npy", "metrics.json"])
+@pytest.mark.parametrize("write", FINAL_WRITES)
 def test_a_kill_after_any_final_write_reruns_to_the_run_never_killed(tmp_path, write):
     ref, killed = tmp_path / "ref", tmp_path / "killed"
     assert run([*OVERRIDES, f"hydra.run.dir={ref}"]).returncode == 0

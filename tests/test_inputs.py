@@ -123,9 +123,13 @@ def test_ctrl_c_while_starting_is_one_line_and_exit_130(tmp_path, delay):
     """SIGINT during the imports, the pre-check or Hydra's start: no traceback, nothing trained."""
     run = tmp_path / "run"
     args = [PYTHON, "-m", "dqn_patrol.train", *SHORT, f"hydra.run.dir={run}"]
-    proc = subprocess.Popen(args, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    # SIGINT as a terminal delivers it: a child of a background job (`make test &`) would inherit it ignored
+    restore = lambda: signal.signal(signal.SIGINT, signal.SIG_DFL)  # noqa: E731
+    proc = subprocess.Popen(
+        args, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, preexec_fn=restore
+    )
     time.sleep(delay)
-    if (run / "tb").exists():
+    if any(run.glob("events.out.tfevents.*")):
         pytest.skip("the run had started training already (a fast machine): the run's own Ctrl-C test covers it")
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=120)
@@ -165,3 +169,33 @@ def test_the_start_up_hook_is_only_a_cli_s(tmp_path):
     code = "import sys; hook = sys.excepthook; import dqn_patrol; print(sys.excepthook is hook)"
     out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=60)
     assert out.stdout.strip() == "True", out.stderr
+
+
+def test_hydra_job_chdir_reads_a_relative_map_from_where_the_command_ran(tmp_path, write_map):
+    """With hydra.job.chdir=true Hydra moves into the run dir before training; env.map=small.txt is still the
+    file beside the caller, as the pre-check read it."""
+    from tests.conftest import SMALL_RING
+
+    write_map(SMALL_RING, "small.txt")
+    run = tmp_path / "run"
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    cmd = [PYTHON, "-m", "dqn_patrol.train", "env.map=small.txt", "hydra.job.chdir=true", *SHORT]
+    proc = subprocess.run([*cmd, f"hydra.run.dir={run}"], cwd=tmp_path, env=env, capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
+    metrics = (run / "metrics.json").read_text()
+    assert '"map": "' in metrics and "small.txt" in metrics
+
+
+def test_a_ctrl_c_inside_a_class_being_made_is_still_a_ctrl_c():
+    """Python reports a KeyboardInterrupt raised in a descriptor's __set_name__ (dataclass fields, while torch's
+    modules import) as a RuntimeError caused by it: the start-up hook recognises it by the cause."""
+    from dqn_patrol.startup import _caused_by_ctrl_c
+
+    class Interrupts:
+        def __set_name__(self, owner: type, name: str) -> None:
+            raise KeyboardInterrupt
+
+    with pytest.raises(RuntimeError) as err:
+        type("Made", (), {"field": Interrupts()})
+    assert _caused_by_ctrl_c(err.value)
+    assert not _caused_by_ctrl_c(RuntimeError("another error"))

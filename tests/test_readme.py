@@ -60,6 +60,8 @@ def test_every_readme_command_works_pasted_in_order_into_a_fresh_shell(tmp_path)
     assert (run / "metrics.json").is_file() and (run / "route.png").is_file() and (run / "patrol.gif").is_file()
     assert (repo / "outputs" / "mu05" / "train.max_env_steps=20000" / "seed0" / "metrics.json").is_file()
     assert (repo / "multirun" / "table2" / "seeds2" / "report" / "table2.md").is_file()
+    compared = (repo / "outputs" / "compare" / "compare.md").read_text()  # the two runs, named by what differs
+    assert "| defaults | 1 | 0 |" in compared and "| mu=0.5 train.max_env_steps=20000 | 1 | 0 |" in compared
     python = readme_blocks("python")[0]
     proc = subprocess.run(
         [str(repo / ".venv" / "bin" / "python"), "-c", python], cwd=repo, env=env, capture_output=True, text=True

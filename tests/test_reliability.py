@@ -146,21 +146,16 @@ def comparable(run: Path) -> tuple[dict, np.ndarray]:
 def tb_steps(run: Path) -> list[int]:
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
-    acc = EventAccumulator(str(run / "tb"))
+    acc = EventAccumulator(str(run))
     acc.Reload()
     return [e.step for e in acc.Scalars("train/loss")]
 
 
 def raw_points(run: Path) -> list[tuple[str, int]]:
     """Every (tag, step) in the raw event files, as any reader (not only TensorBoard) sees them."""
-    from tensorboard.backend.event_processing.event_file_loader import EventFileLoader
+    from dqn_patrol.analysis.curves import event_points
 
-    return [
-        (v.tag, e.step)
-        for f in sorted((run / "tb").glob("events.out.tfevents.*"))
-        for e in EventFileLoader(str(f)).Load()
-        for v in e.summary.value
-    ]
+    return event_points(run)
 
 
 @pytest.mark.slow
@@ -210,7 +205,7 @@ def test_ctrl_c_or_sigterm_saves_says_how_to_continue_and_the_same_command_conti
     args = [PYTHON, "-m", "dqn_patrol.train", *common, f"hydra.run.dir={run}"]
     proc = subprocess.Popen(args, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     deadline = time.time() + 120
-    while time.time() < deadline and not (run / "tb").exists():  # training has started
+    while time.time() < deadline and not any(run.glob("events.out.tfevents.*")):  # training has started
         time.sleep(0.01)
     time.sleep(0.3)
     proc.send_signal(sig)
@@ -237,7 +232,7 @@ def test_the_same_signal_twice_at_once_is_one_request_and_the_run_saves(tmp_path
             "train.progress=false", f"hydra.run.dir={run}"]  # fmt: skip
     proc = subprocess.Popen(args, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     deadline = time.time() + 120
-    while time.time() < deadline and not (run / "tb").exists():
+    while time.time() < deadline and not any(run.glob("events.out.tfevents.*")):
         time.sleep(0.01)
     time.sleep(0.3)
     proc.send_signal(signal.SIGTERM)
@@ -448,7 +443,7 @@ def test_a_second_writer_of_a_run_dir_is_refused(tmp_path):
     args = ["train.max_env_steps=150000", "train.stop_on_loop=false", "train.progress=false"]
     first = subprocess.Popen([PYTHON, "-m", "dqn_patrol.train", *args, f"hydra.run.dir={run}"], cwd=ROOT)
     deadline = time.time() + 120
-    while not (run / "tb").exists() and time.time() < deadline:  # the first one is training
+    while not any(run.glob("events.out.tfevents.*")) and time.time() < deadline:  # the first one is training
         time.sleep(0.05)
     hydra_config = (run / ".hydra" / "config.yaml").read_text()
     second = train_cli(*args[:1], "agent.lr=0.02", "train.progress=false", f"hydra.run.dir={run}")

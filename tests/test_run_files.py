@@ -87,7 +87,7 @@ def test_a_checkpoint_that_is_no_regular_file_or_too_large_is_refused_before_it_
     assert_one_line_error(evaluated, str(ckpt) if kind != "directory" else str(run))
 
 
-@pytest.mark.parametrize("name", ["metrics.json", "losses.npy", "train.log", "tb/events.out.tfevents.0"])
+@pytest.mark.parametrize("name", ["metrics.json", "losses.npy", "train.log", "events.out.tfevents.0"])
 def test_a_run_file_swapped_for_a_fifo_or_a_dir_is_named_in_one_line(finished, tmp_path, name):
     """A finished run's rerun reads its results and appends to train.log: a FIFO there would block it forever."""
     run = copy(finished, tmp_path)
@@ -197,3 +197,16 @@ def test_evaluate_refuses_a_map_edited_since_training(tmp_path, write_map):
     assert evaluate_cli(str(run)).returncode == 0
     path.write_text(path.read_text().replace("#.", "##", 1))  # the same path, another map
     assert_one_line_error(evaluate_cli(str(run)), "env.map", "differs from the one")
+
+
+def test_a_run_started_with_events_in_tb_keeps_them_there_and_they_are_checked(finished, tmp_path):
+    """Event files lie in the run dir (TensorBoard names the run by it); a run dir of an earlier version has them
+    in tb/, where its resume keeps writing, and which is checked as the run dir's own are."""
+    from dqn_patrol.run.record import events_dir
+
+    run = copy(finished, tmp_path)
+    assert events_dir(run) == run
+    (run / "tb").mkdir()
+    assert events_dir(run) == run / "tb"
+    os.mkfifo(run / "tb" / "events.out.tfevents.1")
+    assert_one_line_error(train_cli(*SHORT, f"hydra.run.dir={run}"), str(run / "tb" / "events.out.tfevents.1"), "FIFO")

@@ -52,11 +52,11 @@ def test_cli_smoke_run_writes_metrics_curves_and_checkpoint(tmp_path):
     assert losses.shape == (metrics["total_training_steps"],) and np.isfinite(losses).all()
     assert metrics["final_loss"] == pytest.approx(float(losses[-100:].mean()), rel=1e-5)
     assert (run / "checkpoint.pt").is_file()
-    assert list((run / "tb").glob("events.out.tfevents.*"))
+    assert list(run.glob("events.out.tfevents.*")) and not (run / "tb").exists()  # TensorBoard names it by its dir
 
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
-    acc = EventAccumulator(str(run / "tb"))
+    acc = EventAccumulator(str(run))
     acc.Reload()
     tags = set(acc.Tags()["scalars"])
     assert {"train/loss", "train/episode_reward", "train/episode_length", "train/mu", "train/segment"} <= tags

@@ -27,7 +27,7 @@ def start_writer(run: Path, *extra: str) -> subprocess.Popen[bytes]:
         stderr=subprocess.DEVNULL,
     )
     deadline = time.time() + 120
-    while not any(run.glob("**/tb")) and time.time() < deadline:
+    while not any(run.glob("**/events.out.tfevents.*")) and time.time() < deadline:
         assert proc.poll() is None, "the writer ended before it trained"
         time.sleep(0.05)
     return proc
@@ -63,7 +63,7 @@ def test_nested_writers_are_refused_in_one_line_and_write_nothing(tmp_path, caps
         assert not (batch / "seed0" / ".hydra").exists() and not (batch / "seed0" / "train.log").exists()
         beside = train_cli(*SHORT, f"hydra.run.dir={tmp_path / 'S' / 'beside'}")  # a sibling of a running run
         assert beside.returncode == 0, beside.stderr
-        assert all(w.poll() is None for w in writers), "a writer ended early: nothing was tested"
+        assert all(w.poll() is None for w in writers), f"a writer ended early (exit {[w.poll() for w in writers]})"
     finally:
         for w in writers:
             stop(w)

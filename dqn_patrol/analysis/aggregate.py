@@ -14,7 +14,7 @@ from dqn_patrol.analysis.stats import RESAMPLES
 from dqn_patrol.analysis.sweep import METRICS_FILE, load_sweep
 
 
-def _atomic_bytes(path: Path, data: bytes) -> None:
+def atomic_bytes(path: Path, data: bytes) -> None:
     tmp = path.with_name(f".{path.name}.tmp")
     tmp.write_bytes(data)
     os.replace(tmp, path)
@@ -36,11 +36,11 @@ def aggregate(sweep: Path, out: Path, resamples: int = RESAMPLES, seed: int = 0)
         )
     out.mkdir(parents=True, exist_ok=True)
     groups = _columns(jobs)
-    _atomic_bytes(out / "runs.csv", runs_csv(jobs, sweep).encode())
+    atomic_bytes(out / "runs.csv", runs_csv(jobs, sweep).encode())
     plot_loss_curves(jobs, groups, out / "loss_curves.png")
     plot_metrics(jobs, groups, out / "metrics.png", resamples, seed)
     route = draw_route(jobs, out / "route.png", sweep)
     if route.startswith("not drawn"):
         (out / "route.png").unlink(missing_ok=True)  # never leave an older sweep's route beside this table
-    _atomic_bytes(out / "table2.md", table2_markdown(jobs, groups, sweep, resamples, seed, route).encode())
+    atomic_bytes(out / "table2.md", table2_markdown(jobs, groups, sweep, resamples, seed, route).encode())
     return jobs

@@ -17,6 +17,17 @@ from dqn_patrol.run.checkpoint import write_json, write_npy
 
 METRICS = "metrics.json"
 LOSSES = "losses.npy"
+EVENTS = "events.out.tfevents.*"
+LEGACY_EVENTS_DIR = "tb"
+
+
+def events_dir(run_dir: Path) -> Path:
+    """Where a run's TensorBoard event files lie: the run dir itself, so that TensorBoard names the run by its dir;
+    ``tb/`` below it for a run started by an earlier version, which keeps writing there when resumed."""
+    legacy = run_dir / LEGACY_EVENTS_DIR
+    return legacy if legacy.is_dir() else run_dir
+
+
 FINAL_LOSS_WINDOW = 100  # learning steps averaged for final_loss (Table 2's "loss function")
 
 
@@ -223,7 +234,7 @@ def compact_events(tb_dir: Path, before_step: int) -> None:
     from tensorboard.backend.event_processing.event_file_loader import EventFileLoader
     from torch.utils.tensorboard import SummaryWriter
 
-    files = sorted(tb_dir.glob("events.out.tfevents.*"))
+    files = sorted(tb_dir.glob(EVENTS))
     if not files:
         return
     kept: dict[tuple[str, int], tuple[float, float]] = {}

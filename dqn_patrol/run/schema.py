@@ -123,7 +123,7 @@ def losses_bound(cfg: Config) -> int:
 
 
 def events_bound(cfg: Config) -> int:
-    """An event file of tb/: at most 12 points a learning step (the loss and mean Q, the episodes', the
+    """An event file: at most 12 points a learning step (the loss and mean Q, the episodes', the
     schedule's, the rate) and 3 a periodic evaluation, each well under 256 bytes."""
     evals = env_steps_budget(cfg) // cfg.train.eval_period + 1 if cfg.train.eval_period else 0
     return SLACK_BYTES + 12 * 256 * learn_steps_budget(cfg) + 3 * 256 * evals
@@ -306,7 +306,7 @@ def check_run_files(cfg: Config, run_dir: Path) -> None:
     """Every file the run will read or append to in ``run_dir`` (and its seed dirs) is a regular file within the
     run's bounds, or absent; :class:`RunFileError` naming the first that is not. Checked before anything is read,
     so a FIFO never blocks and a link to a device is never opened."""
-    from dqn_patrol.run.record import LOSSES, METRICS
+    from dqn_patrol.run.record import EVENTS, LEGACY_EVENTS_DIR, LOSSES, METRICS, events_dir
     from dqn_patrol.run.resume import CHECKPOINT
     from dqn_patrol.run.session import FAILED
 
@@ -323,9 +323,11 @@ def check_run_files(cfg: Config, run_dir: Path) -> None:
         log = d / "train.log"
         if log.exists() or log.is_symlink():
             check_regular(log, None, "log")
-        for sub in ("tb", ".hydra"):
+        for sub in (LEGACY_EVENTS_DIR, ".hydra"):
             if (d / sub).exists() and not (d / sub).is_dir():
                 raise RunFileError(f"{d / sub} is a file where the run keeps a dir: remove it (or use a new run dir)")
-            if (d / sub).is_dir():
+            if sub == ".hydra" and (d / sub).is_dir():
                 for path in (d / sub).iterdir():
-                    check_regular(path, events_bound(cfg) if sub == "tb" else METRICS_BYTES, f"{sub}/ file")
+                    check_regular(path, METRICS_BYTES, f"{sub}/ file")
+        for path in events_dir(d).glob(EVENTS) if d.is_dir() else ():
+            check_regular(path, events_bound(cfg), "event file")

@@ -5,10 +5,10 @@
 checkpoint) and where it pauses (seeds that stopped, a checkpoint, a signal).
 
 Files. A single run writes into its run dir; a batch writes seed s into ``run_dir/seed{s}``: ``metrics.json``,
-``losses.npy``, ``tb/`` and a finished ``checkpoint.pt``. ``train.checkpoint_every=N`` saves the whole batch
-(every seed still training) into ``run_dir/checkpoint.pt`` every N env steps; the same command on the same run
-dir resumes it exactly, reporting the seeds that finished; ``train.checkpoint_every_s`` (default 60) saves by wall
-time, and SIGINT / SIGTERM save at the next env step and stop (:class:`Interrupted`).
+``losses.npy``, TensorBoard's event files and a finished ``checkpoint.pt``. ``train.checkpoint_every=N`` saves the
+whole batch (every seed still training) into ``run_dir/checkpoint.pt`` every N env steps; the same command on the
+same run dir resumes it exactly, reporting the seeds that finished; ``train.checkpoint_every_s`` (default 60) saves
+by wall time, and SIGINT / SIGTERM save at the next env step and stop (:class:`Interrupted`).
 
 Times. While n seeds train, each is charged 1/n of every wall second; its ``operation_time_s`` is its charge.
 """
@@ -34,12 +34,14 @@ from dqn_patrol.patrol import PatrolResult, greedy_patrol
 from dqn_patrol.run.checkpoint import CheckpointError, save_checkpoint, write_json
 from dqn_patrol.run.evaluation import final_scores
 from dqn_patrol.run.record import (
+    EVENTS,
     LOSSES,
     METRICS,
     BurstWriter,
     Progress,
     best_metrics,
     compact_events,
+    events_dir,
     gym_metrics,
     metrics,
     results_match,
@@ -203,12 +205,12 @@ class Session:
         self.learner.keep([s.column for s in self.active])
         for row, seed in enumerate(self.active):
             seed.run_dir.mkdir(parents=True, exist_ok=True)
-            tb = seed.run_dir / "tb"
+            tb = events_dir(seed.run_dir)
             purge: int | None = None
             if seed.cfg.seed in restored:
                 self._restore(row, seed, restored[seed.cfg.seed])
                 purge = self.env_steps + 1  # drop what a killed run logged after its last checkpoint (x = env step)
-            elif tb.exists() and any(tb.iterdir()):
+            elif any(tb.glob(EVENTS)):
                 log.warning(
                     f"{seed.run_dir}: an earlier run left no checkpoint; starting again from scratch "
                     "(its TensorBoard curves are hidden)"
