@@ -109,6 +109,7 @@ def test_evaluate_reports_completion_and_return_over_episodes(small_run):
             dqn_patrol.evaluate(result.run_dir, **bad)
 
 
+@pytest.mark.slow  # make test: the pretrained agent's --gif (test_pretrained)
 def test_evaluate_cli_episodes_and_gif(small_run):
     _, result = small_run
     cmd = [PYTHON, "-m", "dqn_patrol.evaluate", str(result.run_dir), "--episodes", "3", "--epsilon", "0.1", "--gif"]

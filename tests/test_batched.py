@@ -184,10 +184,10 @@ EVERY_OPTION = ["algo=rainbow_lite", "agent.tau=0.05", "agent.max_grad_norm=1.0"
 @pytest.mark.parametrize(
     ("k", "extra", "kill_at"),
     [
-        (3, ["algo=dqn"], 3),
+        pytest.param(3, ["algo=dqn"], 3, marks=pytest.mark.slow),  # make test: the cases every option covers
         (3, EVERY_OPTION, 3),
-        (3, EVERY_OPTION, None),
-        (1, EVERY_OPTION, 3),
+        pytest.param(3, EVERY_OPTION, None, marks=pytest.mark.slow),
+        pytest.param(1, EVERY_OPTION, 3, marks=pytest.mark.slow),
         (2, TUTORIAL, 1),  # killed at the fresh start: RMSprop's v = 1 is saved before any step
         # the torch path with NoisyNet's noise and stream, C51 and the sum tree in the checkpoint
         pytest.param(2, ["algo=rainbow", "train.max_env_steps=2500"], 4, marks=pytest.mark.slow),

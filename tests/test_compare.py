@@ -140,7 +140,9 @@ def test_a_real_multirun_compared_end_to_end(tmp_path: Path):
     assert sorted(p.name for p in out.iterdir()) == ["compare.md", "curves.png", "runs.csv"]  # no temp file left
 
 
-def test_refusals_are_one_line_exit_2_and_write_nothing(tmp_path: Path):
+def test_refusals_are_one_line_exit_2_and_write_nothing(tmp_path: Path, capsys):
+    from dqn_patrol.compare import main
+
     empty = tmp_path / "empty"
     empty.mkdir()
     for args, says in (
@@ -148,7 +150,7 @@ def test_refusals_are_one_line_exit_2_and_write_nothing(tmp_path: Path):
         ([str(empty)], "no finished run under"),
         ([str(empty), "--resamples", "0"], "--resamples 0"),
     ):
-        proc = cli("dqn_patrol.compare", *args)
-        assert proc.returncode == 2, proc.stderr
-        assert proc.stderr.count("\n") == 1 and says in proc.stderr and "Traceback" not in proc.stderr
+        assert main(args) == 2  # python -m dqn_patrol.compare exits with it
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and err.startswith("error: ") and says in err
     assert list(empty.iterdir()) == []

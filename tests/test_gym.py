@@ -173,10 +173,12 @@ def test_the_cli_trains_a_gymnasium_env_and_evaluates_it(tmp_path):
     ("override", "words"),
     [
         ("env.id=NoSuchEnv-v0", ["env.id=NoSuchEnv-v0", "NoSuchEnv"]),
-        ("env.id=no_such_module:Env-v0", ["env.id=no_such_module:Env-v0", "no_such_module"]),
+        pytest.param(
+            "env.id=no_such_module:Env-v0", ["env.id=no_such_module:Env-v0", "no_such_module"], marks=pytest.mark.slow
+        ),
         ("env.id=Pendulum-v1", ["env.id=Pendulum-v1", "Discrete actions"]),
-        ("env.id=Blackjack-v1", ["env.id=Blackjack-v1", "a Box of numbers"]),
-        ("mu=0.5", ["mu=0.5", "patrol env's bonus"]),
+        pytest.param("env.id=Blackjack-v1", ["env.id=Blackjack-v1", "a Box of numbers"], marks=pytest.mark.slow),
+        pytest.param("mu=0.5", ["mu=0.5", "patrol env's bonus"], marks=pytest.mark.slow),
         ("train.keep_best=true", ["train.keep_best=True", "needs train.eval_period"]),
     ],
 )

@@ -118,7 +118,9 @@ def test_evaluate_on_cuda_without_cuda_is_one_line(finished, capsys, monkeypatch
     assert capsys.readouterr().err.strip() == "error: device=cuda: CUDA is not available here; use device=cpu"
 
 
-@pytest.mark.parametrize("delay", [0.3, 1.0, 2.0])
+@pytest.mark.parametrize(
+    "delay", [pytest.param(0.3, marks=pytest.mark.slow), 1.0, pytest.param(2.0, marks=pytest.mark.slow)]
+)
 def test_ctrl_c_while_starting_is_one_line_and_exit_130(tmp_path, delay):
     """SIGINT during the imports, the pre-check or Hydra's start: no traceback, nothing trained."""
     run = tmp_path / "run"

@@ -102,7 +102,12 @@ def assert_refused_before_writing(
 
 
 @pytest.mark.parametrize(
-    ("override", "needle"), [("mu=1.5", "mu=1.5"), ("agent.nonexistent=1", "agent.nonexistent"), ("algo=nope", "algo")]
+    ("override", "needle"),
+    [
+        ("mu=1.5", "mu=1.5"),
+        pytest.param("agent.nonexistent=1", "agent.nonexistent", marks=pytest.mark.slow),  # the pre-check's tests
+        pytest.param("algo=nope", "algo", marks=pytest.mark.slow),  # cover these values in-process
+    ],
 )
 def test_the_cli_refuses_bad_values_in_one_line_without_a_traceback(tmp_path, override, needle):
     """The same check as above through a real process: the CLI runs precheck before Hydra starts."""
@@ -196,7 +201,8 @@ def test_sigkill_at_any_moment_then_resume_gives_the_same_run(tmp_path, extra):
     assert sorted(points) == sorted(raw_points(ref)) and len(points) == len(set(points))  # raw files too
 
 
-@pytest.mark.parametrize("sig", [signal.SIGINT, pytest.param(signal.SIGTERM, marks=pytest.mark.slow)])
+@pytest.mark.slow
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
 def test_ctrl_c_or_sigterm_saves_says_how_to_continue_and_the_same_command_continues_exactly(tmp_path, sig):
     common = ["train.max_env_steps=20000", "train.stop_on_loop=false", "train.progress=false"]  # no checkpoint_every
     ref = tmp_path / "ref"
@@ -470,6 +476,7 @@ def test_adding_or_deleting_config_keys_is_refused(tmp_path, capsys, override):
     assert not (tmp_path / "run").exists()
 
 
+@pytest.mark.slow
 def test_a_finished_rerun_repairs_edited_results(tmp_path):
     """metrics.json or losses.npy edited or truncated after the run: the rerun restores them from the checkpoint."""
     run = tmp_path / "run"

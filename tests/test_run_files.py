@@ -65,7 +65,10 @@ def copy(run: Path, tmp_path: Path) -> Path:
     return dest
 
 
-@pytest.mark.parametrize("kind", ["fifo", "link to /dev/zero", "directory", "sparse 1 TiB"])
+@pytest.mark.parametrize(
+    "kind",
+    ["fifo", *(pytest.param(k, marks=pytest.mark.slow) for k in ("link to /dev/zero", "directory", "sparse 1 TiB"))],
+)
 def test_a_checkpoint_that_is_no_regular_file_or_too_large_is_refused_before_it_is_read(finished, tmp_path, kind):
     run = copy(finished, tmp_path)
     ckpt = run / "checkpoint.pt"
@@ -87,7 +90,13 @@ def test_a_checkpoint_that_is_no_regular_file_or_too_large_is_refused_before_it_
     assert_one_line_error(evaluated, str(ckpt) if kind != "directory" else str(run))
 
 
-@pytest.mark.parametrize("name", ["metrics.json", "losses.npy", "train.log", "events.out.tfevents.0"])
+@pytest.mark.parametrize(
+    "name",
+    [
+        "metrics.json",
+        *(pytest.param(n, marks=pytest.mark.slow) for n in ("losses.npy", "train.log", "events.out.tfevents.0")),
+    ],
+)
 def test_a_run_file_swapped_for_a_fifo_or_a_dir_is_named_in_one_line(finished, tmp_path, name):
     """A finished run's rerun reads its results and appends to train.log: a FIFO there would block it forever."""
     run = copy(finished, tmp_path)
@@ -190,6 +199,7 @@ def test_evaluate_refuses_an_unfinished_run_unless_asked_and_then_says_its_env_s
     assert "env step 200" in out.err
 
 
+@pytest.mark.slow
 def test_evaluate_refuses_a_map_edited_since_training(tmp_path, write_map):
     path = write_map(SMALL_RING, "mine.txt")
     run = tmp_path / "run"

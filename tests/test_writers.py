@@ -44,6 +44,7 @@ def untouched(d: Path, existed: bool) -> bool:
     return d.exists() == existed and not (d / ".hydra").exists() and not (d / "train.log").exists()
 
 
+@pytest.mark.slow
 def test_nested_writers_are_refused_in_one_line_and_write_nothing(tmp_path, capsys):
     """A batch writes R: a run in R/seed0, or deeper, is refused. A run writes S/inner: a batch on S is refused.
     Siblings are not refused (a run beside them)."""
@@ -69,6 +70,7 @@ def test_nested_writers_are_refused_in_one_line_and_write_nothing(tmp_path, caps
             stop(w)
 
 
+@pytest.mark.slow
 def test_deleting_the_lock_file_admits_no_second_writer(tmp_path, capsys):
     run = tmp_path / "run"
     writer = start_writer(run)
