@@ -37,7 +37,7 @@ from dqn_patrol.config import (
 from dqn_patrol.env.errors import SettingError
 from dqn_patrol.env.maps import BUILTIN_MAPS
 from dqn_patrol.run.checkpoint import CheckpointError, RunDirBusy
-from dqn_patrol.run.lock import RunDirError
+from dqn_patrol.run.lock import RunDirError, hold_sweep_dir
 from dqn_patrol.run.loop import Training, make_env, train
 from dqn_patrol.run.resume import CHECKPOINT, CHECKPOINT_FORMAT
 from dqn_patrol.run.session import Interrupted, TrainingError
@@ -172,11 +172,12 @@ def split_flags(argv: list[str]) -> tuple[dict[str, str], list[str]]:
     return flags, rest
 
 
-def given_run_dir(overrides: list[str]) -> Path | None:
-    """``hydra.run.dir`` as given on the command line (quotes removed); a comma in it must be quoted."""
+def given_run_dir(overrides: list[str], key: str = "hydra.run.dir") -> Path | None:
+    """``hydra.run.dir`` (or ``key``, e.g. ``hydra.sweep.dir``) as given on the command line (quotes removed); a
+    comma in it must be quoted."""
     from hydra.core.override_parser.overrides_parser import OverridesParser
 
-    line = next((o for o in overrides if o.split("=", 1)[0] == "hydra.run.dir"), None)
+    line = next((o for o in overrides if o.split("=", 1)[0] == key), None)
     if line is None:
         return None
     try:
@@ -187,7 +188,7 @@ def given_run_dir(overrides: list[str]) -> Path | None:
         value = line.split("=", 1)[1]
         raise ConfigError(
             f"{line}: an unquoted comma makes a sweep of run dirs; quote the path, as the shell passes it: "
-            f"'hydra.run.dir=\"{value}\"'"
+            f"'{key}=\"{value}\"'"
         )
     return Path(str(parsed.value()))
 
@@ -229,6 +230,14 @@ def precheck(argv: list[str]) -> None:
             check_run(cfg)
         if not multirun:  # a sweep's jobs take their own dirs' locks (Hydra names those dirs as it starts them)
             claim_run_dir(cfg, given_run_dir(args) or run_dir)
+        elif (sweep_dir := given_run_dir(args, "hydra.sweep.dir")) is not None:  # (else a new, timestamped one)
+            try:
+                hold_sweep_dir(sweep_dir)
+            except RunDirBusy:
+                raise RunDirBusy(
+                    f"hydra.sweep.dir={sweep_dir} is being written by another process (a job of a sweep running "
+                    "there, a run in it or above it); wait for it or use another hydra.sweep.dir"
+                ) from None
     except USER_ERRORS as err:
         message = str(err)
     except Exception as err:  # Hydra and OmegaConf raise many types; all of them are a bad command line here

@@ -173,6 +173,7 @@ def test_the_start_up_hook_is_only_a_cli_s(tmp_path):
     assert out.stdout.strip() == "True", out.stderr
 
 
+@pytest.mark.slow
 def test_hydra_job_chdir_reads_a_relative_map_from_where_the_command_ran(tmp_path, write_map):
     """With hydra.job.chdir=true Hydra moves into the run dir before training; env.map=small.txt is still the
     file beside the caller, as the pre-check read it."""

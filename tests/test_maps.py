@@ -135,3 +135,36 @@ def test_hole_is_the_largest_inner_obstacle():
     assert m.grid[hole] == 1
     # The core (rows/cols 6..23) or a random obstacle touching it; never the border or a lone obstacle.
     assert 5 <= hole[0] <= 24 and 5 <= hole[1] <= 24
+
+
+def ring_text(side: int) -> str:
+    """A square ring map ``side`` cells a side: a frame, a core a tenth of the side in from it, S on the top row."""
+    w = max(3, side // 10)
+    rows = []
+    for r in range(side):
+        row = "".join(
+            "#" if r in (0, side - 1) or c in (0, side - 1) or (w < r < side - 1 - w and w < c < side - 1 - w) else "."
+            for c in range(side)
+        )
+        rows.append(row)
+    rows[1] = rows[1][: side // 2] + "S" + rows[1][side // 2 + 1 :]
+    return "\n".join(rows) + "\n"
+
+
+def test_a_map_above_the_size_bound_is_refused_at_once_and_one_at_it_builds(write_map, tmp_path):
+    from dqn_patrol.env import PatrolRingEnv
+    from dqn_patrol.env.maps import MAX_MAP_SIDE
+
+    with pytest.raises(MapError, match=rf"over\.txt: 40,602 bytes, larger than the {MAX_MAP_SIDE} x {MAX_MAP_SIDE}"):
+        load_map(str(write_map(ring_text(MAX_MAP_SIDE + 1), "over.txt")))  # longer than any map of the bound
+    wide = "\n".join(["#" * (MAX_MAP_SIDE + 1)] * 10)  # a short file, too wide: the parser's check
+    with pytest.raises(MapError, match=rf"wide: 10 rows x {MAX_MAP_SIDE + 1} columns, larger than the"):
+        parse_ascii(wide, "wide")
+    huge = tmp_path / "huge.txt"
+    with huge.open("wb") as f:  # 3000 x 3000 cells, sparse: refused by its size, never read
+        f.truncate(3000 * 3001)
+    with pytest.raises(MapError, match=r"huge\.txt: 9,003,000 bytes, larger than the 200 x 200 cells allowed"):
+        load_map(str(huge))
+    at_bound = write_map(ring_text(MAX_MAP_SIDE), "bound.txt")
+    env = PatrolRingEnv(map=str(at_bound))
+    assert env.pmap.grid.shape == (MAX_MAP_SIDE, MAX_MAP_SIDE) and env.num_segments == 16

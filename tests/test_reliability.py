@@ -280,7 +280,8 @@ def test_evaluating_a_file_that_is_no_checkpoint_says_so():
     assert_one_line_error(proc, "README.md is not a dqn_patrol checkpoint (a run dir's checkpoint.pt)")
 
 
-@pytest.mark.parametrize("batched", [False, pytest.param(True, marks=pytest.mark.slow)])
+@pytest.mark.slow
+@pytest.mark.parametrize("batched", [False, True])
 def test_checkpoint_of_another_version_is_refused(tmp_path, batched):
     """A run dir from an older dqn_patrol (another checkpoint format) is never reported as finished here."""
     run = tmp_path / "run"
@@ -382,9 +383,8 @@ def test_a_tuners_range_is_checked_at_both_ends():
     assert jobs == [["seed=0", "agent.lr=0.001"], ["seed=0", "agent.lr=0.1"]]
 
 
-@pytest.mark.parametrize(
-    ("lrs", "good", "bad"), [("0.01,1e30", "0", "1"), pytest.param("1e30,0.01", "1", "0", marks=pytest.mark.slow)]
-)
+@pytest.mark.slow
+@pytest.mark.parametrize(("lrs", "good", "bad"), [("0.01,1e30", "0", "1"), ("1e30,0.01", "1", "0")])
 def test_one_failing_job_of_a_multirun_does_not_lose_the_others(tmp_path, lrs, good, bad):
     sweep = tmp_path / "sweep"
     proc = train_cli(

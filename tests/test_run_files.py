@@ -176,6 +176,7 @@ def test_a_checkpoint_with_a_valid_checksum_but_malformed_content_is_refused(unf
         read_checkpoint(ckpt, compose_config(overrides), run)
 
 
+@pytest.mark.slow  # make test: the same checks in-process (the malformed-content cases above)
 def test_a_malformed_checkpoint_is_one_line_through_the_cli(unfinished, tmp_path):
     source, overrides = unfinished
     run = copy(source, tmp_path)
@@ -209,6 +210,7 @@ def test_evaluate_refuses_a_map_edited_since_training(tmp_path, write_map):
     assert_one_line_error(evaluate_cli(str(run)), "env.map", "differs from the one")
 
 
+@pytest.mark.slow
 def test_a_run_started_with_events_in_tb_keeps_them_there_and_they_are_checked(finished, tmp_path):
     """Event files lie in the run dir (TensorBoard names the run by it); a run dir of an earlier version has them
     in tb/, where its resume keeps writing, and which is checked as the run dir's own are."""

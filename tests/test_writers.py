@@ -18,10 +18,12 @@ LONG = ["train.max_env_steps=400000", "train.stop_on_loop=false", "train.progres
 SHORT = ["train.max_env_steps=300", "train.stop_on_loop=false", "train.progress=false"]
 
 
-def start_writer(run: Path, *extra: str) -> subprocess.Popen[bytes]:
-    """A real training run in ``run``, returned once it trains (its TensorBoard dir exists)."""
+def start_writer(run: Path, *extra: str, sweep: bool = False) -> subprocess.Popen[bytes]:
+    """A real training run in ``run`` (``sweep``: a -m sweep of one job into the sweep dir ``run``), returned once
+    it trains (its first event file exists)."""
+    where = [f"hydra.sweep.dir={run}"] if sweep else [f"hydra.run.dir={run}"]
     proc = subprocess.Popen(
-        [PYTHON, "-m", "dqn_patrol.train", *LONG, *extra, f"hydra.run.dir={run}"],
+        [PYTHON, "-m", "dqn_patrol.train", *(["-m"] if sweep else []), *LONG, *extra, *where],
         cwd=ROOT,
         stdout=subprocess.DEVNULL,
         stderr=subprocess.DEVNULL,
@@ -87,9 +89,8 @@ def test_deleting_the_lock_file_admits_no_second_writer(tmp_path, capsys):
         stop(writer)
 
 
-@pytest.mark.parametrize(
-    "nested", ["below", pytest.param("same", marks=pytest.mark.slow), pytest.param("above", marks=pytest.mark.slow)]
-)
+@pytest.mark.slow  # make test: the lock's in-process tests (test_reliability)
+@pytest.mark.parametrize("nested", ["below", "same", "above"])
 def test_the_python_api_holds_the_same_lock(tmp_path, nested):
     """dqn_patrol.train takes the CLI's lock: a second writer through the API is refused, nothing made."""
     import dqn_patrol
@@ -107,3 +108,24 @@ def test_the_python_api_holds_the_same_lock(tmp_path, nested):
         assert nested != "below" or not target.exists()
     finally:
         stop(writer)
+
+
+@pytest.mark.slow
+def test_a_second_sweep_into_a_running_sweeps_dir_is_refused_before_hydra_writes_there(tmp_path):
+    """Hydra writes a job's .hydra/ before the job's own lock is taken; the first sweep holds its sweep dir (a
+    shared lock), so a second one into it is refused at once and the running job's record stays its own."""
+    sweep = tmp_path / "S"
+    first = start_writer(sweep, "seed=0", sweep=True)
+    try:
+        (record,) = sweep.glob("**/.hydra/overrides.yaml")
+        before = record.read_text()
+        second = train_cli("-m", "seed=0,1", *SHORT, f"hydra.sweep.dir={sweep}")
+        assert_one_line_error(second, f"hydra.sweep.dir={sweep} is being written by another process")
+        assert record.read_text() == before and len(list(sweep.glob("**/.hydra"))) == 1
+        beside = train_cli(*SHORT, f"hydra.run.dir={tmp_path / 'beside'}")  # outside it: not refused
+        assert beside.returncode == 0, beside.stderr
+        assert first.poll() is None, f"the first sweep ended early (exit {first.poll()})"
+    finally:
+        stop(first)
+    again = train_cli("-m", "seed=5", *SHORT, f"hydra.sweep.dir={sweep}")  # once it is gone, the dir is free
+    assert again.returncode == 0, again.stderr

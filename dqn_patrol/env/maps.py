@@ -27,6 +27,9 @@ MOVES_4: tuple[Cell, ...] = ((-1, 0), (1, 0), (0, -1), (0, 1))
 MOVES_8: tuple[Cell, ...] = (*MOVES_4, (-1, -1), (-1, 1), (1, -1), (1, 1))
 
 BUILTIN_MAPS = ("ring30", "corridor30")
+# The largest map file, in rows and in columns: larger ones are refused before they are read. At this side a map
+# is checked and its route built in a few seconds (docs/maps.md gives the measured start-up time by side).
+MAX_MAP_SIDE = 200
 _ASCII_CHARS = set("#.S123456789")
 
 
@@ -112,6 +115,8 @@ def parse_ascii(text: str, name: str) -> PatrolMap:
     widths = {len(row) for row in rows}
     if len(widths) != 1:
         raise MapError(f"map file {name}: rows of unequal length {sorted(widths)}; every row must be as wide")
+    if len(rows) > MAX_MAP_SIDE or len(rows[0]) > MAX_MAP_SIDE:
+        raise MapError(_too_large(name, f"{len(rows)} rows x {len(rows[0])} columns"))
     grid = np.zeros((len(rows), len(rows[0])), dtype=np.uint8)
     start: Cell | None = None
     numbered: dict[int, Cell] = {}
@@ -140,6 +145,10 @@ def parse_ascii(text: str, name: str) -> PatrolMap:
     return PatrolMap(name, _readonly(grid), start, tuple(numbered[k] for k in order))
 
 
+def _too_large(name: str, size: str) -> str:
+    return f"map file {name}: {size}, larger than the {MAX_MAP_SIDE} x {MAX_MAP_SIDE} cells allowed (MAX_MAP_SIDE)"
+
+
 def check_map_spec(spec: str) -> None:
     """Raise :class:`MapError` unless ``spec`` names a built-in map or an existing file (a map file to load)."""
     if spec not in BUILTIN_MAPS and not Path(spec).is_file():
@@ -154,6 +163,9 @@ def load_map(spec: str, seed: int = 0, obstacles: int = 12) -> PatrolMap:
         return corridor30(seed, obstacles)
     check_map_spec(spec)
     path = Path(spec)
+    # rows of MAX_MAP_SIDE cells with CRLF endings and a byte-order mark: anything longer is too large unread
+    if path.stat().st_size > MAX_MAP_SIDE * (MAX_MAP_SIDE + 2) + 3:
+        raise MapError(_too_large(spec, f"{path.stat().st_size:,} bytes"))
     try:
         text = path.read_text(encoding="utf-8-sig")  # a UTF-8 byte-order mark, as some editors write, is not a cell
     except (OSError, UnicodeDecodeError) as err:

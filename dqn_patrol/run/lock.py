@@ -46,12 +46,12 @@ class RunDirError(OSError):
 _held: dict[Path, tuple[list[int], int]] = {}
 
 
-def resolve(run_dir: Path) -> Path:
+def resolve(run_dir: Path, key: str = "hydra.run.dir") -> Path:
     """``run_dir`` absolute, every symlink of it followed; a :class:`RunDirError` where it cannot be."""
     try:
         return Path(os.path.abspath(run_dir)).resolve()
     except (RuntimeError, OSError) as err:  # a symlink loop: RuntimeError up to Python 3.12, OSError after
-        raise RunDirError(f"hydra.run.dir={run_dir}: cannot be a run dir (a symlink loop: {err})") from None
+        raise RunDirError(f"{key}={run_dir}: cannot be a run dir (a symlink loop: {err})") from None
 
 
 def _lock(path: Path, exclusive: bool) -> int | None:
@@ -88,41 +88,41 @@ def _lock_file(path: Path) -> int | None:
     return fd
 
 
-def _make(d: Path, run_dir: Path) -> None:
+def _make(d: Path, run_dir: Path, key: str) -> None:
     try:
         d.mkdir()
     except FileExistsError:
         if not d.is_dir():
             what = "is a file" if d == run_dir else f"is under {d}, which is a file"
-            raise RunDirError(f"hydra.run.dir={run_dir}: cannot be a run dir ({run_dir} {what})") from None
+            raise RunDirError(f"{key}={run_dir}: cannot be a run dir ({run_dir} {what})") from None
     except OSError as err:
         why = err.strerror or err.__class__.__name__
         if err.errno in (errno.EROFS, errno.EACCES, errno.EPERM):
             why += ": a read-only place"
         elif err.errno == errno.ENOTDIR:
             why = f"it is under a file ({err.strerror})"
-        raise RunDirError(f"hydra.run.dir={run_dir}: cannot be a run dir ({d}: {why})") from None
+        raise RunDirError(f"{key}={run_dir}: cannot be a run dir ({d}: {why})") from None
 
 
-def acquire(run_dir: Path) -> None:
-    """Hold ``run_dir`` for this process (creating it), or raise :class:`RunDirBusy` / :class:`RunDirError` having
-    created nothing. Taken again by the same process, it only counts the holder."""
-    real = resolve(run_dir)
+def acquire(run_dir: Path, key: str = "hydra.run.dir") -> None:
+    """Hold ``run_dir`` for this process (creating it), or raise :class:`RunDirBusy` / :class:`RunDirError` (naming
+    ``key``) having created nothing. Taken again by the same process, it only counts the holder."""
+    real = resolve(run_dir, key)
     if real in _held:
         mine, count = _held[real]
         _held[real] = (mine, count + 1)
         return
     if real.exists() and not real.is_dir():
-        raise RunDirError(f"hydra.run.dir={run_dir}: cannot be a run dir ({run_dir} is a file)")
+        raise RunDirError(f"{key}={run_dir}: cannot be a run dir ({run_dir} is a file)")
     fds: list[int] = []
     created: list[Path] = []
     try:
         for d in [*reversed(real.parents), real]:
             if not d.exists():
-                _make(d, run_dir)
+                _make(d, run_dir, key)
                 created.append(d)
             elif not d.is_dir():
-                raise RunDirError(f"hydra.run.dir={run_dir}: cannot be a run dir (it is under {d}, a file)")
+                raise RunDirError(f"{key}={run_dir}: cannot be a run dir (it is under {d}, a file)")
             try:
                 fd = _lock(d, exclusive=d == real)
             except BlockingIOError:
@@ -132,7 +132,7 @@ def acquire(run_dir: Path) -> None:
             if fd is not None:
                 fds.append(fd)
         if not os.access(real, os.W_OK):
-            raise RunDirError(f"hydra.run.dir={run_dir}: cannot be a run dir (it is read-only here)")
+            raise RunDirError(f"{key}={run_dir}: cannot be a run dir (it is read-only here)")
     except BaseException:
         for fd in fds:
             os.close(fd)
@@ -141,6 +141,17 @@ def acquire(run_dir: Path) -> None:
                 d.rmdir()
         raise
     _held[real] = (fds, 1)
+
+
+def hold_sweep_dir(sweep_dir: Path) -> None:
+    """For a ``-m`` sweep into ``sweep_dir``: refused (:class:`RunDirBusy`) while any process writes it, a dir
+    below it (a job of another sweep, a run) or a dir above it; else it is held, with a shared lock, until this
+    process ends. So a second sweep or run into it is refused before Hydra writes a job's ``.hydra/`` there, while
+    this sweep's own jobs, here or in other processes, take their dirs' locks below it (shared ones on it)."""
+    acquire(sweep_dir, "hydra.sweep.dir")
+    fds, _ = _held[resolve(sweep_dir)]
+    if fds:
+        fcntl.flock(fds[-1], fcntl.LOCK_SH)  # exclusive while it was checked, shared while the sweep runs
 
 
 def release(run_dir: Path) -> None:
