@@ -176,7 +176,12 @@ def main(argv: list[str] | None = None) -> None:
     for j, kind in plan:
         run_dir = root / f"job{j}"
         a = job_args(j, args.seeds, args.steps, run_dir)
-        if kind.startswith("sigkill"):
+        if kind == "sigkill in final writes":
+            nth = sum(k == kind for _, k in plan[:j])  # each of the end's writes in turn
+            write = FINAL_WRITES[nth % len(FINAL_WRITES)]
+            faults[kind] += kill_in_final_writes(a, write)
+            outcome = f"killed after writing {write}"
+        elif kind.startswith("sigkill"):
             faults[kind] += kill_mid_run(a, run_dir, rng)
             ckpt = run_dir / "checkpoint.pt"
             if kind == "sigkill+corrupt" and ckpt.exists():
@@ -190,10 +195,6 @@ def main(argv: list[str] | None = None) -> None:
                 else:
                     ckpt.symlink_to("/dev/zero")
             outcome = "killed"
-        elif kind == "sigkill in final writes":
-            write = FINAL_WRITES[faults[kind] % len(FINAL_WRITES)]  # each of the end's writes in turn
-            faults[kind] += kill_in_final_writes(a, write)
-            outcome = f"killed after writing {write}"
         elif kind in ("lock deleted", "nested writer"):
             held = second_writer(a, run_dir, nested=kind == "nested writer")
             faults[kind] += 1
