@@ -149,8 +149,21 @@ def split_flags(argv: list[str]) -> tuple[dict[str, str], list[str]]:
     """Hydra's flags (``-cn NAME`` and ``--config-name=NAME`` alike, by their long names) and the overrides.
 
     A flag dqn_patrol does not know (a typo, ``-cd``, ``--experimental-rerun``) raises :class:`ConfigError`."""
+    flags, rest, _ = _split(argv)
+    return flags, rest
+
+
+def flags_first(argv: list[str]) -> list[str]:
+    """``argv`` with Hydra's flags (and their values) before the overrides, each kept in its order: Hydra's parser
+    takes no override after a flag that follows an override (``seed=0 -m lr=1`` is refused in a usage text)."""
+    _, rest, flag_args = _split(argv)
+    return [*flag_args, *rest]
+
+
+def _split(argv: list[str]) -> tuple[dict[str, str], list[str], list[str]]:
     flags: dict[str, str] = {}
     rest: list[str] = []
+    flag_args: list[str] = []
     long = {"-cn": "--config-name", "-cp": "--config-path", "-p": "--package", "-m": "--multirun", "-c": "--cfg"}
     long |= {"-h": "--help", "-i": "--info", "-sc": "--shell-completion"}
     i = 0
@@ -159,17 +172,21 @@ def split_flags(argv: list[str]) -> tuple[dict[str, str], list[str]]:
         name, eq, value = arg.partition("=")
         if not arg.startswith("-") or arg == "-":
             rest.append(arg)
-        elif name not in FLAGS:
+            i += 1
+            continue
+        if name not in FLAGS:
             allowed = "-m, -cn NAME, -cp DIR, --cfg job|hydra|all, --help, --hydra-help, --info, --version"
             raise ConfigError(f"{arg}: not a flag of python -m dqn_patrol.train (allowed {allowed})")
-        elif name in WITH_VALUE and not eq:
+        taken = [arg]
+        if name in WITH_VALUE and not eq:
             if i + 1 >= len(argv):
                 raise ConfigError(f"{arg}: needs a value ({arg} NAME)")
             value = argv[i + 1]
-            i += 1
+            taken.append(value)
         flags[long.get(name, name)] = value
-        i += 1
-    return flags, rest
+        flag_args += taken
+        i += len(taken)
+    return flags, rest, flag_args
 
 
 def given_run_dir(overrides: list[str], key: str = "hydra.run.dir") -> Path | None:
@@ -193,7 +210,7 @@ def given_run_dir(overrides: list[str], key: str = "hydra.run.dir") -> Path | No
     return Path(str(parsed.value()))
 
 
-def precheck(argv: list[str]) -> None:
+def precheck(argv: list[str]) -> list[str]:
     """Compose and validate the run's config (every value of a ``-m`` sweep), then take the run dir's lock and
     check its files, all before Hydra creates or writes anything.
 
@@ -201,8 +218,9 @@ def precheck(argv: list[str]) -> None:
     writes ``.hydra/`` and opens ``train.log``; this turns every such error (an unknown key or flag, a value of the
     wrong type, an unknown variant, a value out of range, a malformed map file, a run dir that cannot be one or is
     being written, a file of it that is not the run's) into one line on stderr and exit status 2. The lock taken
-    here is held until the process ends (the run takes it again, as its own). Flags that only show something
-    (``--cfg``, ``--help``, ...) go to Hydra as they are.
+    here is held until the process ends (the run takes it again, as its own). Returns the command line for Hydra:
+    Hydra's flags first (:func:`flags_first`); flags that only show something (``--cfg``, ``--help``, ...) go to
+    Hydra as they were given.
     """
     for arg in argv:  # every key exists in the schema: adding (+) or deleting (~) one is a typo or a silent no-op
         if arg[:1] in ("+", "~") and not arg.lstrip("+~").startswith(("hydra.", "hydra/")):
@@ -216,7 +234,7 @@ def precheck(argv: list[str]) -> None:
     try:
         flags, args = split_flags(argv)
         if any(f in flags for f in SHOW_FLAGS):
-            return  # Hydra shows what was asked (nothing trained, no dir made)
+            return argv  # Hydra shows what was asked (nothing trained, no dir made)
         multirun = "--multirun" in flags
         overrides = [arg for arg in args if not arg.startswith(("hydra.", "hydra/"))]
         name, path = flags.get("--config-name", "config"), flags.get("--config-path")
@@ -243,7 +261,7 @@ def precheck(argv: list[str]) -> None:
     except Exception as err:  # Hydra and OmegaConf raise many types; all of them are a bad command line here
         message = describe_config_error(err)
     else:
-        return
+        return flags_first(argv)
     print(f"error: {message}", file=sys.stderr)
     sys.exit(2)
 
@@ -260,5 +278,5 @@ class _CallableModule(types.ModuleType):
 sys.modules[__name__].__class__ = _CallableModule
 
 if __name__ == "__main__":
-    precheck(sys.argv[1:])
+    sys.argv[1:] = precheck(sys.argv[1:])  # the command checked, Hydra's flags put before the overrides
     main()  # a Ctrl-C before the run starts: one line, exit 130 (dqn_patrol's start-up hook)
