@@ -11,14 +11,32 @@ BATCHED  ?= 1
 
 install: $(STAMP)
 
-# Idempotent: reruns only when pyproject.toml changes. torch is pinned to the CPU wheel (2.13.0) first,
-# so nothing pulls a multi-GB CUDA build.
+# The installer is uv where it runs (on PATH, else bootstrapped by pip into .uv/, a few seconds), pip otherwise.
+# One resolve installs torch's CPU wheel and what `make train` and `make test` need (the test extra); the other
+# extras (lint, tune, bench, slurm, ray) are installed by their own targets below. torch is pinned by its local
+# version, 2.13.0+cpu, so no resolve can swap in the CUDA build of several GB that PyPI's torch 2.13.0 is; pip
+# finds the CPU wheel where its configuration says (here find-links /opt/wheels), and uv, which reads no pip
+# configuration, is given the same find-links. Elsewhere, point both at PyTorch's CPU index:
+# PIP_EXTRA_INDEX_URL=URL UV_EXTRA_INDEX_URL=URL make install. Idempotent: reruns only when pyproject.toml changes.
+UV    := $(or $(shell command -v uv 2>/dev/null),.uv/bin/uv)
+TORCH := torch==2.13.0+cpu
+FIND_LINKS = $(sort $(shell python3 -m pip config get global.find-links 2>/dev/null) $(PIP_FIND_LINKS))
+# $(call pip_install,REQUIREMENTS): into .venv, with uv where .uv or PATH has it, else with pip.
+pip_install = if test -x $(UV); then UV_PYTHON_DOWNLOADS=never $(UV) pip install -q --python $(PY) \
+	$(addprefix --find-links ,$(FIND_LINKS)) '$(TORCH)' $(1); else $(PY) -m pip install -q '$(TORCH)' $(1); fi
+
 $(STAMP): pyproject.toml
-	test -x $(PY) || python3 -m venv .venv
-	$(PY) -m pip install -q --upgrade pip
-	$(PY) -m pip install -q torch==2.13.0
-	$(PY) -m pip install -q -e '.[dev]'
+	test -x $(UV) || PIP_ROOT_USER_ACTION=ignore python3 -m pip install -q --target .uv uv || rm -rf .uv
+	test -x $(PY) || if test -x $(UV); then $(UV) venv -q --python "$$(command -v python3)" .venv; \
+		else python3 -m venv .venv; fi
+	$(call pip_install,-e '.[test]')
 	touch $(STAMP)
+
+# An extra for the target that needs it: make lint installs .venv/.installed-lint once (again when pyproject.toml
+# changes), and so on for each extra.
+.venv/.installed-%: $(STAMP)
+	$(call pip_install,-e '.[test,$*]')
+	touch $@
 
 train: install
 	$(PY) -m dqn_patrol.train $(ARGS)
@@ -32,11 +50,10 @@ test: install
 test-all: install
 	$(PY) -m pytest -m "$(ENGINES)"
 
-test-tune: install
-	$(PY) -m pip install -q -e '.[dev,tune]'
+test-tune: .venv/.installed-tune
 	$(PY) -m pytest -m tune
 
-lint: install
+lint: .venv/.installed-lint
 	$(PY) -m ruff check dqn_patrol tests experiments cluster
 	$(PY) -m ruff format --check dqn_patrol tests experiments cluster
 	$(PY) -m mypy
@@ -93,8 +110,7 @@ TUNE_TRIALS ?= 30
 TUNE_SEEDS ?= 8
 TUNE_SWEEP ?= multirun/tune/trials$(TUNE_TRIALS)_seeds$(TUNE_SEEDS)
 TUNE_OUT ?= $(if $(and $(filter 30,$(TUNE_TRIALS)),$(filter 8,$(TUNE_SEEDS))),experiments/tune,$(TUNE_SWEEP)/report)
-tune: install
-	$(PY) -m pip install -q -e '.[dev,tune]'
+tune: .venv/.installed-tune
 	TRIALS=$(TUNE_TRIALS) SEEDS=$(TUNE_SEEDS) SWEEP=$(TUNE_SWEEP) OUT=$(TUNE_OUT) PYTHON=$(PY) bash experiments/tune.sh
 
 # A real single-node Slurm cluster on this machine (root and apt: cluster/slurm/up.sh installs slurm-wlm, munge,
@@ -107,23 +123,20 @@ slurm-down:
 	bash cluster/slurm/down.sh
 
 # tests/test_slurm.py (marker slurm, about 3.5 min). Brings the cluster up first (root needed) and leaves it up.
-test-slurm: install
-	$(PY) -m pip install -q -e '.[dev,slurm]'
+test-slurm: .venv/.installed-slurm
 	bash cluster/slurm/up.sh
 	$(PY) -m pytest -m slurm
 
 # A single-node Ray cluster on 127.0.0.1 (cluster/ray/up.sh, state in /tmp/dqn_patrol_ray) for
 # hydra/launcher=ray_cluster, the `ray` extra installed first; a shell that sweeps on it by hand needs
 # `source cluster/ray/env.sh` (make table2 LAUNCHER=ray_cluster does it). make ray-down stops it, and no other Ray.
-ray-up: install
-	$(PY) -m pip install -q -e '.[dev,ray]'
+ray-up: .venv/.installed-ray
 	PYTHON=$(PY) bash cluster/ray/up.sh
 
 ray-down:
 	PYTHON=$(PY) bash cluster/ray/down.sh
 
-test-ray: install
-	$(PY) -m pip install -q -e '.[dev,ray]'
+test-ray: .venv/.installed-ray
 	$(PY) -m pytest -m ray
 
 # 200 runs (50 jobs of 4 seeds) with a fault every other job, each of 8 kinds 3 times or more (a SIGKILL mid-run
@@ -134,8 +147,7 @@ faults: install
 
 # Speed against Stable-Baselines3 (a bench-only dependency), a K sweep, a profile, each preset's learning step:
 # experiments/bench/results.md (docs/speed.md). ARGS=--quick: a smoke run.
-bench: install
-	$(PY) -m pip install -q -e '.[dev,bench]'
+bench: .venv/.installed-bench
 	$(PY) -m experiments.bench.run $(ARGS)
 
 # Learning outcomes against Stable-Baselines3's DQN (the bench extra) on ring30 at mu = 0, 20 seeds a side, as

@@ -7,38 +7,42 @@ ending in ``_s``). Prints each difference; exit status 0 when there is none, 1 o
 
 from __future__ import annotations
 
+import csv
 import sys
 from pathlib import Path
 
-import pandas as pd
+Runs = dict[str, dict[str, str]]  # job path -> column -> value, as written (no float rounding)
 
 
 def is_time(column: str) -> bool:
     return "time" in column or column.endswith("_s")
 
 
-def load(path: Path) -> pd.DataFrame:
-    frame = pd.read_csv(path, dtype=str, keep_default_na=False)  # compared as written, no float rounding
-    return frame.set_index("job").sort_index()
+def load(path: Path) -> tuple[list[str], Runs]:
+    """The columns but ``job``, and each row by its job, sorted."""
+    with path.open(newline="") as f:
+        reader = csv.DictReader(f)
+        rows = {row.pop("job"): row for row in reader}
+    return [c for c in reader.fieldnames or [] if c != "job"], dict(sorted(rows.items()))
 
 
-def differences(a: pd.DataFrame, b: pd.DataFrame) -> list[str]:
+def differences(a: tuple[list[str], Runs], b: tuple[list[str], Runs]) -> list[str]:
+    (a_columns, a_runs), (b_columns, b_runs) = a, b
     found = []
-    if set(a.columns) != set(b.columns):
+    if set(a_columns) != set(b_columns):
         found.append(
-            f"columns differ: only in A {sorted(set(a.columns) - set(b.columns))}, only in B "
-            f"{sorted(set(b.columns) - set(a.columns))}"
+            f"columns differ: only in A {sorted(set(a_columns) - set(b_columns))}, only in B "
+            f"{sorted(set(b_columns) - set(a_columns))}"
         )
-    if list(a.index) != list(b.index):
+    if list(a_runs) != list(b_runs):
         found.append(
-            f"jobs differ: only in A {sorted(set(a.index) - set(b.index))}, only in B "
-            f"{sorted(set(b.index) - set(a.index))}"
+            f"jobs differ: only in A {sorted(set(a_runs) - set(b_runs))}, only in B {sorted(set(b_runs) - set(a_runs))}"
         )
-    columns = [c for c in a.columns if c in b.columns and not is_time(c)]
-    for job in a.index.intersection(b.index):
+    columns = [c for c in a_columns if c in b_columns and not is_time(c)]
+    for job in (j for j in a_runs if j in b_runs):
         for c in columns:
-            if a.at[job, c] != b.at[job, c]:
-                found.append(f"{job}: {c}: {a.at[job, c]!r} != {b.at[job, c]!r}")
+            if a_runs[job][c] != b_runs[job][c]:
+                found.append(f"{job}: {c}: {a_runs[job][c]!r} != {b_runs[job][c]!r}")
     return found
 
 
@@ -48,12 +52,12 @@ def main(argv: list[str]) -> int:
         return 2
     a, b = (load(Path(p)) for p in argv)
     found = differences(a, b)
-    compared = [c for c in a.columns if c in b.columns and not is_time(c)]
-    skipped = [c for c in a.columns if is_time(c)]
+    compared = [c for c in a[0] if c in b[0] and not is_time(c)]
+    skipped = [c for c in a[0] if is_time(c)]
     for line in found:
         print(line)
     verdict = "identical" if not found else f"{len(found)} differences"
-    print(f"{len(a)} runs x {len(compared)} columns compared (skipped: {', '.join(skipped)}): {verdict}")
+    print(f"{len(a[1])} runs x {len(compared)} columns compared (skipped: {', '.join(skipped)}): {verdict}")
     return 0 if not found else 1
 
 
