@@ -2,12 +2,13 @@
 PY      := .venv/bin/python
 STAMP   := .venv/.installed
 ARGS    ?=
+comma   := ,
 
 SEEDS    ?= 20
 LAUNCHER ?= joblib
 BATCHED  ?= 1
 
-.PHONY: install train test test-all test-tune test-slurm test-ray slurm-up slurm-down ray-up ray-down lint tensorboard table2 extensions study classic pretrained tune faults bench peer clean
+.PHONY: install train test test-all test-tune test-slurm test-ray slurm-up slurm-down ray-up ray-down lint tensorboard table2 extensions study classic pretrained tune faults bench peer time-setup clean
 
 install: $(STAMP)
 
@@ -32,11 +33,13 @@ $(STAMP): pyproject.toml
 	$(call pip_install,-e '.[test]')
 	touch $(STAMP)
 
-# An extra for the target that needs it: make lint installs .venv/.installed-lint once (again when pyproject.toml
-# changes), and so on for each extra.
+# An extra for the target that needs it: make lint installs the lint extra once (again when pyproject.toml
+# changes), and so on for each extra; make install-EXTRA (install-tune, install-bench, ...) installs one by hand.
 .venv/.installed-%: $(STAMP)
-	$(call pip_install,-e '.[test,$*]')
+	$(call pip_install,-e '.[test$(comma)$*]')
 	touch $@
+
+install-%: .venv/.installed-% ;
 
 train: install
 	$(PY) -m dqn_patrol.train $(ARGS)
@@ -69,7 +72,6 @@ table2: install
 EXT_SEEDS ?= 20
 EXT_SWEEP ?= multirun/extensions/seeds$(EXT_SEEDS)
 EXT_OUT ?= $(if $(filter 20,$(EXT_SEEDS)),experiments/extensions,$(EXT_SWEEP)/report)
-comma := ,
 EXT_ALGOS := $(subst $(eval) ,$(comma),$(strip $(basename $(notdir $(wildcard conf/algo/*.yaml)))))
 # Then Rainbow's ablation: algo=rainbow without each of its six parts (conf/ablation/), into the same sweep.
 EXT_ABLATIONS := $(subst $(eval) ,$(comma),$(strip $(basename $(notdir $(wildcard conf/ablation/*.yaml)))))
@@ -154,9 +156,13 @@ bench: .venv/.installed-bench
 # pre-registered in experiments/peer/design.md: experiments/peer/ (runs.csv, report.md; docs/peer.md). Restartable;
 # PEER_ARGS="--seeds 2 --budget 3000" is a smoke run (its report beside its runs).
 PEER_ARGS ?=
-peer: install
-	$(PY) -m pip install -q -e '.[dev,bench]'
+peer: .venv/.installed-bench
 	$(PY) -m experiments.peer $(PEER_ARGS)
+
+# The README's set-up times: make install (empty caches, then filled) and make test on fresh clones of HEAD,
+# medians of 3 rounds, with the CPU and the date, into experiments/setup/times.json (about 10 minutes here).
+time-setup: install
+	$(PY) -m experiments.setup_times
 
 # TensorBoard on HOST:PORT (this machine only by default: HOST=0.0.0.0 serves every interface).
 PORT ?= 6006

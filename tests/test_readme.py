@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 import re
 import shutil
@@ -10,9 +11,8 @@ from pathlib import Path
 
 import pytest
 
+from experiments.setup_times import TIMES, readme_sentence
 from tests.conftest import ROOT
-
-pytestmark = pytest.mark.slow
 
 SERVERS = ("make tensorboard",)  # they run until stopped: each must start and keep running
 
@@ -35,6 +35,22 @@ def fresh_copy(dest: Path) -> Path:
     return dest
 
 
+def readme_text() -> str:
+    return " ".join((ROOT / "README.md").read_text().split())  # line breaks as spaces
+
+
+def test_the_readme_states_the_committed_setup_times_and_their_cpu():
+    times = json.loads(TIMES.read_text())
+    assert times["cpu"] in readme_sentence(times) and times["rounds"] >= 3
+    assert readme_sentence(times) in readme_text()
+
+
+def test_every_time_the_readme_states_is_from_a_results_file():
+    rest = readme_text().replace(readme_sentence(json.loads(TIMES.read_text())), "")
+    assert re.findall(r"\b\d[\d,.]*\s*(?:s|sec|seconds?|min|minutes?|h|hours?)\b", rest) == []
+
+
+@pytest.mark.slow
 def test_every_readme_command_works_pasted_in_order_into_a_fresh_shell(tmp_path):
     repo = fresh_copy(tmp_path / "clone")
     env = {"PATH": "/usr/local/bin:/usr/bin:/bin", "HOME": str(tmp_path), "LANG": "C.UTF-8"}
