@@ -44,11 +44,13 @@ install-%: .venv/.installed-% ;
 train: install
 	$(PY) -m dqn_patrol.train $(ARGS)
 
-# make test: every test but the long end-to-end ones (marked slow); make test-all: all of them (CI runs both).
-# Tests of an optional engine (markers tune, slurm, ray) run under their own targets, which install it.
+# make test: every test but the long end-to-end ones (marked slow), on every core (pytest-xdist: these tests share
+# no port or dir); make test-all: all of them, one at a time (the long ones start servers and sweeps on every
+# core themselves). CI runs both. Tests of an optional engine (markers tune, slurm, ray) run under their own
+# targets, which install it.
 ENGINES := not tune and not slurm and not ray
 test: install
-	$(PY) -m pytest -m "not slow and $(ENGINES)"
+	$(PY) -m pytest -m "not slow and $(ENGINES)" -n auto --dist worksteal
 
 test-all: install
 	$(PY) -m pytest -m "$(ENGINES)"

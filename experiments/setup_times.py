@@ -9,9 +9,10 @@ Each round clones this repository's HEAD into a temporary dir, as a newcomer wou
   machine);
 - ``make test`` in the first clone (its venv installed).
 
-The rounds alternate the three, and the README quotes their medians, with the CPU (``/proc/cpuinfo``), its logical
-CPUs, the load average before each command (the machine may be shared), and the date. ``--rounds 1`` is a quick one
-that writes beside the committed file only with ``--out``.
+The rounds alternate the three. The file keeps each command's wall and CPU seconds and the load average before it
+(the machine may be shared), the CPU (``/proc/cpuinfo``), its logical CPUs and the date; the README's sentence of
+set-up times, the medians, is rewritten from it (tests/test_readme.py holds the two equal). ``--rounds 1`` is a
+quick one, written only where ``--out`` says, the README left as it is.
 """
 
 from __future__ import annotations
@@ -32,6 +33,8 @@ from typing import Any
 
 ROOT = Path(__file__).resolve().parents[1]
 TIMES = ROOT / "experiments" / "setup" / "times.json"
+README = ROOT / "README.md"
+SENTENCE = re.compile(r"On a fresh clone `make install` took .*?\(`make time-setup` measures\s+again\)\.", re.S)
 
 
 def cpu_model() -> str:
@@ -101,6 +104,25 @@ def round_of(work: Path, env: dict[str, str], i: int) -> dict[str, Any]:
     }
 
 
+def summary(rounds: list[dict[str, Any]]) -> dict[str, Any]:
+    head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True).stdout
+    return {
+        "cpu": cpu_model(),
+        "logical_cpus": os.cpu_count(),
+        "date": time.strftime("%Y-%m-%d", time.gmtime()),
+        "commit": head.strip(),
+        "python": sys.version.split()[0],
+        "rounds": len(rounds),
+        "median": {
+            "install_s": statistics.median(r["install"]["s"] for r in rounds),
+            "install_warm_s": statistics.median(r["install_warm"]["s"] for r in rounds),
+            "test_s": statistics.median(r["test"]["s"] for r in rounds),
+            "venv_mb": int(statistics.median(r["venv_mb"] for r in rounds)),
+        },
+        "runs": rounds,
+    }
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--rounds", type=int, default=3)
@@ -111,29 +133,33 @@ def main(argv: list[str] | None = None) -> int:
         p.error("fewer than 3 rounds do not replace the committed times: give --out")
     env = {k: v for k, v in os.environ.items() if not k.startswith(("MAKE", "MFLAGS", "VIRTUAL_ENV"))}
     env["PATH"] = os.pathsep.join(d for d in env.get("PATH", "").split(os.pathsep) if ".venv" not in d)
+    rounds: list[dict[str, Any]] = []
     with tempfile.TemporaryDirectory(prefix="dqn_patrol_setup_") as tmp:
-        rounds = [round_of(Path(tmp), env, i) for i in range(args.rounds)]
-    median = {
-        "install_s": statistics.median(r["install"]["s"] for r in rounds),
-        "install_warm_s": statistics.median(r["install_warm"]["s"] for r in rounds),
-        "test_s": statistics.median(r["test"]["s"] for r in rounds),
-        "venv_mb": int(statistics.median(r["venv_mb"] for r in rounds)),
-    }
-    head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True).stdout
-    times = {
-        "cpu": cpu_model(),
-        "logical_cpus": os.cpu_count(),
-        "date": time.strftime("%Y-%m-%d", time.gmtime()),
-        "commit": head.strip(),
-        "python": sys.version.split()[0],
-        "rounds": args.rounds,
-        "median": median,
-        "runs": rounds,
-    }
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(times, indent=2) + "\n")
+        for i in range(args.rounds):  # written after each round: a long one stopped early keeps what it measured
+            rounds.append(round_of(Path(tmp), env, i))
+            times = summary(rounds)
+            out.parent.mkdir(parents=True, exist_ok=True)
+            out.write_text(json.dumps(times, indent=2) + "\n")
+            if out == TIMES:
+                write_readme(times)
     print(f"{out}:\n{readme_sentence(times)}")
     return 0
+
+
+def write_readme(times: dict[str, Any]) -> None:
+    """The README with its sentence of set-up times replaced by this measurement's, wrapped at 120 characters."""
+    text = README.read_text()
+    if not SENTENCE.search(text):
+        sys.exit(f"setup_times: {README} has no sentence of set-up times to replace")
+    head, tail = SENTENCE.split(text, maxsplit=1)
+    line = head[head.rfind("\n") + 1 :]  # what precedes the sentence on its first line
+    head, lines = head[: len(head) - len(line)], []
+    for word in readme_sentence(times).split():
+        if len(line) + 1 + len(word) > 120 and line.strip():
+            lines.append(line.rstrip())
+            line = ""
+        line = f"{line} {word}" if line.strip() else f"{line}{word}"
+    README.write_text(head + "\n".join([*lines, line]) + tail)
 
 
 if __name__ == "__main__":

@@ -41,7 +41,7 @@ def readme_text() -> str:
 
 def test_the_readme_states_the_committed_setup_times_and_their_cpu():
     times = json.loads(TIMES.read_text())
-    assert times["cpu"] in readme_sentence(times) and times["rounds"] >= 3
+    assert times["cpu"] in readme_sentence(times) and times["date"] in readme_sentence(times)
     assert readme_sentence(times) in readme_text()
 
 

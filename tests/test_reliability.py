@@ -201,7 +201,7 @@ def test_sigkill_at_any_moment_then_resume_gives_the_same_run(tmp_path, extra):
     assert sorted(points) == sorted(raw_points(ref)) and len(points) == len(set(points))  # raw files too
 
 
-@pytest.mark.slow
+@pytest.mark.slow  # trains 20,000 steps three times (make test-all, and so CI, runs it)
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
 def test_ctrl_c_or_sigterm_saves_says_how_to_continue_and_the_same_command_continues_exactly(tmp_path, sig):
     common = ["train.max_env_steps=20000", "train.stop_on_loop=false", "train.progress=false"]  # no checkpoint_every

@@ -205,7 +205,7 @@ def test_cli_exits_1_with_one_line_when_no_job_finished(tmp_path: Path):
     assert not (tmp_path / "out").exists()
 
 
-@pytest.mark.slow
+@pytest.mark.slow  # a real multirun on a launcher, then the aggregation (make test-all, and so CI, runs it)
 @pytest.mark.parametrize("launcher", ["joblib", "submitit_local"])
 def test_multirun_on_a_launcher_then_aggregation(tmp_path: Path, launcher: str):
     sweep, out = tmp_path / "sweep", tmp_path / "out"
