@@ -12,7 +12,8 @@ BATCHED  ?= 1
 
 install: $(STAMP)
 
-# The installer is uv where it runs (on PATH, else bootstrapped by pip into .uv/, a few seconds), pip otherwise.
+# The installer is uv where it runs (on PATH, else bootstrapped by pip into .uv/, a few seconds; -qq: pip's notes
+# on this machine's own pip configuration are no concern of ours), pip otherwise.
 # One resolve installs torch's CPU wheel and what `make train` and `make test` need (the test extra); the other
 # extras (lint, tune, bench, slurm, ray) are installed by their own targets below. torch is pinned by its local
 # version, 2.13.0+cpu, so no resolve can swap in the CUDA build of several GB that PyPI's torch 2.13.0 is; pip
@@ -27,7 +28,8 @@ pip_install = if test -x $(UV); then UV_PYTHON_DOWNLOADS=never $(UV) pip install
 	$(addprefix --find-links ,$(FIND_LINKS)) '$(TORCH)' $(1); else $(PY) -m pip install -q '$(TORCH)' $(1); fi
 
 $(STAMP): pyproject.toml
-	test -x $(UV) || PIP_ROOT_USER_ACTION=ignore python3 -m pip install -q --target .uv uv || rm -rf .uv
+	test -x $(UV) || PIP_ROOT_USER_ACTION=ignore python3 -m pip install -qq --target .uv uv || \
+		{ rm -rf .uv; echo "make install: pip could not fetch uv, so pip installs"; }
 	test -x $(PY) || if test -x $(UV); then $(UV) venv -q --python "$$(command -v python3)" .venv; \
 		else python3 -m venv .venv; fi
 	$(call pip_install,-e '.[test]')
