@@ -15,7 +15,7 @@ install: $(STAMP)
 # The installer is uv where it runs (on PATH, else bootstrapped by pip into .uv/, a few seconds; -qq: pip's notes
 # on this machine's own pip configuration are no concern of ours), pip otherwise.
 # One resolve installs torch's CPU wheel and what `make train` and `make test` need (the test extra); the other
-# extras (lint, tune, bench, slurm, ray) are installed by their own targets below. torch is pinned by its local
+# extras (lint, tune, bench, classic, slurm, ray) are installed by their own targets below. torch is pinned by its local
 # version, 2.13.0+cpu, so no resolve can swap in the CUDA build of several GB that PyPI's torch 2.13.0 is; pip
 # finds the CPU wheel where its configuration says (here find-links /opt/wheels), and uv, which reads no pip
 # configuration, is given the same find-links. Elsewhere, point both at PyTorch's CPU index:
@@ -104,8 +104,7 @@ pretrained: install
 # (Box2D for LunarLander, pygame for --gif) is installed here. CLASSIC_ARGS="--seeds 2 --presets cartpole
 # --algos dqn" is a smoke run (its report goes beside its runs).
 CLASSIC_ARGS ?=
-classic: install
-	$(PY) -m pip install -q -e '.[dev,classic]'
+classic: .venv/.installed-classic
 	$(PY) -m experiments.classic $(CLASSIC_ARGS)
 
 # Hyperparameter tuning with Optuna (the `tune` extra, installed here): TPE over conf/hydra/sweeper/tune.yaml's
