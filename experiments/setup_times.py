@@ -11,8 +11,8 @@ Each round clones this repository's HEAD into a temporary dir, as a newcomer wou
 
 The rounds alternate the three. The file keeps each command's wall and CPU seconds and the load average before it
 (the machine may be shared), the CPU (``/proc/cpuinfo``), its logical CPUs and the date; the README's sentence of
-set-up times, the medians, is rewritten from it (tests/test_readme.py holds the two equal). ``--rounds 1`` is a
-quick one, written only where ``--out`` says, the README left as it is.
+set-up times, the medians, is rewritten from it (tests/test_readme.py holds the two equal). ``--out`` writes
+elsewhere and leaves the README as it is.
 """
 
 from __future__ import annotations
@@ -70,7 +70,7 @@ def timed(cmd: list[str], cwd: Path, env: dict[str, str], log: Path) -> dict[str
     wall = time.perf_counter() - t0
     after = resource.getrusage(resource.RUSAGE_CHILDREN)
     if proc.returncode != 0:
-        sys.exit(f"setup_times: {' '.join(cmd)} in {cwd} failed (exit {proc.returncode}); its output: {log}")
+        sys.exit(f"{log.read_text()[-6000:]}\nsetup_times: {' '.join(cmd)} in {cwd} failed (exit {proc.returncode})")
     cpu = after.ru_utime - before.ru_utime + after.ru_stime - before.ru_stime
     return {"s": round(wall, 1), "cpu_s": round(cpu, 1), "load_before": round(load, 2)}
 
@@ -126,11 +126,9 @@ def summary(rounds: list[dict[str, Any]]) -> dict[str, Any]:
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--rounds", type=int, default=3)
-    p.add_argument("--out", type=Path, default=None, help=f"default {TIMES.relative_to(ROOT)} (3 or more rounds)")
+    p.add_argument("--out", type=Path, default=TIMES, help=f"default {TIMES.relative_to(ROOT)}, and the README with it")
     args = p.parse_args(argv)
-    out = args.out or (TIMES if args.rounds >= 3 else None)
-    if out is None:
-        p.error("fewer than 3 rounds do not replace the committed times: give --out")
+    out = args.out.resolve()
     env = {k: v for k, v in os.environ.items() if not k.startswith(("MAKE", "MFLAGS", "VIRTUAL_ENV"))}
     env["PATH"] = os.pathsep.join(d for d in env.get("PATH", "").split(os.pathsep) if ".venv" not in d)
     rounds: list[dict[str, Any]] = []
