@@ -54,7 +54,7 @@ def readme_sentence(times: dict[str, Any]) -> str:
     return (
         f"On a fresh clone `make install` took {duration(m['install_s'])} with empty package caches "
         f"({duration(m['install_warm_s'])} with them filled) into a {m['venv_mb']:,} MB `.venv`, and `make test` "
-        f"{duration(m['test_s'])}: medians of {times['rounds']} on an {times['cpu']} ({times['logical_cpus']} "
+        f"{duration(m['test_s'])}: medians, on an {times['cpu']} ({times['logical_cpus']} "
         f"logical CPUs, shared), {times['date']}, from `experiments/setup/times.json` (`make time-setup` measures "
         "again)."
     )
