@@ -23,8 +23,10 @@ install: $(STAMP)
 UV    := $(or $(shell command -v uv 2>/dev/null),.uv/bin/uv)
 TORCH := torch==2.13.0+cpu
 FIND_LINKS = $(sort $(shell python3 -m pip config get global.find-links 2>/dev/null) $(PIP_FIND_LINKS))
-# $(call pip_install,REQUIREMENTS): into .venv, with uv where .uv or PATH has it, else with pip.
-pip_install = if test -x $(UV); then UV_PYTHON_DOWNLOADS=never $(UV) pip install -q --python $(PY) \
+# $(call pip_install,REQUIREMENTS): into .venv, with uv where .uv or PATH has it, else with pip. uv compiles the
+# bytecode as pip does: without it every process compiles torch's modules again where PYTHONDONTWRITEBYTECODE is set
+# (importing torch took 7.1 s instead of 3.0-3.5 s here, a cost every CLI run and test paid).
+pip_install = if test -x $(UV); then UV_PYTHON_DOWNLOADS=never $(UV) pip install -q --compile-bytecode --python $(PY) \
 	$(addprefix --find-links ,$(FIND_LINKS)) '$(TORCH)' $(1); else $(PY) -m pip install -q '$(TORCH)' $(1); fi
 
 $(STAMP): pyproject.toml
