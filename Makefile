@@ -21,7 +21,8 @@ install: $(STAMP)
 # configuration, is given the same find-links. Elsewhere, point both at PyTorch's CPU index:
 # PIP_EXTRA_INDEX_URL=URL UV_EXTRA_INDEX_URL=URL make install. Idempotent: reruns only when pyproject.toml changes.
 UV    := $(or $(shell command -v uv 2>/dev/null),.uv/bin/uv)
-TORCH := torch==2.13.0+cpu
+# Where no +cpu wheel exists (macOS): make install TORCH=torch==2.13.0
+TORCH ?= torch==2.13.0+cpu
 FIND_LINKS = $(sort $(shell python3 -m pip config get global.find-links 2>/dev/null) $(PIP_FIND_LINKS))
 # $(call pip_install,REQUIREMENTS): into .venv, with uv where .uv or PATH has it, else with pip. uv compiles the
 # bytecode as pip does: without it every process compiles torch's modules again where PYTHONDONTWRITEBYTECODE is set

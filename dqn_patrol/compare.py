@@ -15,6 +15,7 @@ from pathlib import Path
 
 from dqn_patrol.analysis.aggregate import atomic_bytes
 from dqn_patrol.analysis.compare import curves_figure, groups_in_order, load, report, runs_csv
+from dqn_patrol.analysis.curves import CURVE_RESAMPLES
 from dqn_patrol.analysis.figures import save_figure
 from dqn_patrol.analysis.stats import RESAMPLES
 
@@ -36,13 +37,17 @@ def main(argv: list[str] | None = None) -> int:
         where = ", ".join(str(s) for s in args.sweeps)
         return _fail(f"no finished run under {where} (no metrics.json found in {len(jobs)} job dirs)")
     out = args.out or args.sweeps[0] / "compare"
+    # everything computed before the first file is written; each file whole or not at all
+    fig = curves_figure(jobs, resamples=min(args.resamples, CURVE_RESAMPLES), seed=args.seed)
+    text = report(jobs, args.sweeps, args.resamples, args.seed, curves=fig is not None).encode()
     try:
         out.mkdir(parents=True, exist_ok=True)
         atomic_bytes(out / "runs.csv", runs_csv(jobs).encode())
-        fig = curves_figure(jobs, seed=args.seed)
         if fig is not None:
             save_figure(fig, out / "curves.png")
-        atomic_bytes(out / "compare.md", report(jobs, args.sweeps, args.resamples, args.seed).encode())
+        else:
+            (out / "curves.png").unlink(missing_ok=True)  # never an older comparison's figure beside this one
+        atomic_bytes(out / "compare.md", text)
     except OSError as err:
         return _fail(f"could not write to {out}: {err.strerror or err}")
     groups = groups_in_order(jobs)

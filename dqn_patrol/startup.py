@@ -10,14 +10,14 @@ _previous_hook = sys.excepthook
 
 
 def _caused_by_ctrl_c(value: BaseException | None) -> bool:
-    """Whether ``value`` is a KeyboardInterrupt or was raised while one was handled: a Ctrl-C inside a class body
+    """Whether ``value`` is a KeyboardInterrupt or was raised from one (its ``__cause__``): a Ctrl-C inside a class
     being made surfaces as "RuntimeError: Error calling __set_name__" with the KeyboardInterrupt as its cause."""
     seen: set[int] = set()
     while value is not None and id(value) not in seen:
         if isinstance(value, KeyboardInterrupt):
             return True
         seen.add(id(value))
-        value = value.__cause__ or value.__context__
+        value = value.__cause__
     return False
 
 

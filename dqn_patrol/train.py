@@ -191,7 +191,7 @@ def _split(argv: list[str]) -> tuple[dict[str, str], list[str], list[str]]:
 
 def given_run_dir(overrides: list[str], key: str = "hydra.run.dir") -> Path | None:
     """``hydra.run.dir`` (or ``key``, e.g. ``hydra.sweep.dir``) as given on the command line (quotes removed); a
-    comma in it must be quoted."""
+    comma in it must be quoted. None where it is not given, or holds an interpolation Hydra resolves later."""
     from hydra.core.override_parser.overrides_parser import OverridesParser
 
     line = next((o for o in overrides if o.split("=", 1)[0] == key), None)
@@ -201,6 +201,8 @@ def given_run_dir(overrides: list[str], key: str = "hydra.run.dir") -> Path | No
         parsed = OverridesParser.create().parse_override(line)
     except Exception as err:  # Hydra's parser error, several lines: its first
         raise ConfigError(f"{line}: {describe_config_error(err)}") from None
+    if "${" in line:  # an interpolation (${now:...}): Hydra resolves it as it starts; the run takes its own lock
+        return None
     if parsed.is_sweep_override():
         value = line.split("=", 1)[1]
         raise ConfigError(
@@ -246,7 +248,8 @@ def precheck(argv: list[str]) -> list[str]:
         for job in sweep_checks(overrides) if multirun else [overrides]:
             cfg, run_dir = compose_run(job, config_name=name, config_dir=config_dir)
             check_run(cfg)
-        if not multirun:  # a sweep's jobs take their own dirs' locks (Hydra names those dirs as it starts them)
+        interpolated = any(a.startswith("hydra.run.dir=") and "${" in a for a in args)
+        if not multirun and not interpolated:  # a sweep's jobs take their own dirs' locks (Hydra names them)
             claim_run_dir(cfg, given_run_dir(args) or run_dir)
         elif (sweep_dir := given_run_dir(args, "hydra.sweep.dir")) is not None:  # (else a new, timestamped one)
             try:

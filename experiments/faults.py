@@ -133,7 +133,7 @@ def complete(run_dir: Path, seeds: int, first_seed: int) -> list[Path]:
 def kill_in_final_writes(args: list[str], write: str) -> bool:
     """Run the job with the first of its end's writes ``write`` followed by a SIGKILL (experiments.final_kill);
     True if it was killed there."""
-    proc = subprocess.run([args[0], "-m", "experiments.final_kill", write, *args[3:]], capture_output=True)
+    proc = subprocess.run([args[0], "-m", "experiments.final_kill", write, *args[3:]], capture_output=True, timeout=600)
     return proc.returncode == -signal.SIGKILL
 
 

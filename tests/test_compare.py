@@ -28,6 +28,43 @@ def test_a_group_is_the_overrides_that_change_what_is_trained():
     assert group_of([*overrides, "train.progress=false", "device=cpu"]) == "agent.lr=0.001 algo=double"
     assert group_of(["train.max_env_steps=9000"]) == "train.max_env_steps=9000"  # a budget is a group
     assert group_of(["seed=1"]) == "defaults"
+    # as typed for a single run, and as Hydra records a sweep's job: one group
+    typed, recorded = ["train.stop_on_loop=false", "agent.lr=1e-3"], ["train.stop_on_loop=False", "agent.lr=0.001"]
+    assert group_of(typed) == group_of(recorded) == "agent.lr=0.001 train.stop_on_loop=False"
+
+
+def test_censored_pairs_are_decided_only_where_the_earlier_time_is_an_event():
+    """Gehan's scoring: a run without a loop that ended early (a smaller budget) is not faster than a run that
+    completed one later; its pair is undecided (half). With one budget it is the plain probability of improvement."""
+    from dqn_patrol.analysis.censored import censored_improvement, probability_of_improvement
+
+    short_budget, late_loop = np.array([[100.0, 0.0]]), np.array([[500.0, 1.0]])
+    assert censored_improvement(short_budget, late_loop) == 0.5  # counting 100 < 500 would give 1.0
+    assert censored_improvement(np.array([[300.0, 1.0]]), np.array([[1000.0, 0.0]])) == 1.0
+    assert censored_improvement(np.array([[1000.0, 0.0]]), np.array([[300.0, 1.0]])) == 0.0
+    a = np.array([[200.0, 1], [400, 1], [1000, 0], [700, 1]])
+    b = np.array([[300.0, 1], [1000, 0], [1000, 0], [400, 1], [900, 1]])
+    assert censored_improvement(a, b) == probability_of_improvement(a[:, 0], b[:, 0])
+
+
+def test_the_share_of_runs_with_a_loop_is_drawn_as_far_as_every_run_is_known():
+    from dqn_patrol.analysis.compare import share_horizon
+
+    assert share_horizon(np.array([[300.0, 1], [1000, 0], [800, 0]])) == 800  # the first end of a run without one
+    assert share_horizon(np.array([[300.0, 1], [500, 1]])) == 500  # all done: to the last loop
+
+
+def test_with_nothing_to_draw_no_figure_is_linked_and_an_old_one_goes(tmp_path: Path, capsys):
+    from dqn_patrol.compare import main
+
+    for seed in range(2):  # Gymnasium-like runs without event files: no curve to draw
+        write_run(tmp_path / "s", f"seed{seed}", ["env.id=CartPole-v1"], seed, final_score=100.0 + seed)
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "curves.png").write_bytes(b"an older comparison's figure")
+    assert main([str(tmp_path / "s"), "--out", str(out), "--resamples", "100"]) == 0
+    assert not (out / "curves.png").exists() and "![curves]" not in (out / "compare.md").read_text()
+    assert "| final weights' greedy score | 100.5 [100, 101] |" in (out / "compare.md").read_text()
 
 
 def write_run(root: Path, rel: str, overrides: list[str], seed: int, **metrics: object) -> None:

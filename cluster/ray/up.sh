@@ -27,7 +27,7 @@ OBJECT_STORE_BYTES="${DQN_PATROL_RAY_OBJECT_STORE_BYTES:-268435456}"
 
 [[ -x "$PYTHON" ]] || die "no $PYTHON: run make install first, or set PYTHON"
 "$PYTHON" -c 'import ray, hydra_plugins.hydra_ray_launcher' 2>/dev/null ||
-    die "$PYTHON has no ray or hydra-ray-launcher: install the extra (make ray-up does: pip install -e '.[ray]')"
+    die "$PYTHON has no ray or hydra-ray-launcher: install the extra (make ray-up does: make install-ray)"
 command -v ss >/dev/null || die "ss (iproute2) is needed to check where the cluster listens"
 
 if [[ -n "$(cluster_pids)" ]]; then

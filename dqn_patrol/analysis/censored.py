@@ -93,6 +93,23 @@ def probability_of_improvement(x: ArrayLike, y: ArrayLike) -> float:
     return float(((b.size - le) + 0.5 * (le - lt)).sum() / (a.size * b.size))
 
 
+def censored_improvement(x: ArrayLike, y: ArrayLike) -> float:
+    """P(a run of x reaches the event before a run of y), ties and undecidable pairs counted half, over all n * m
+    pairs of (time, observed) rows: Gehan's (1965, Biometrika 52:203) scoring of the generalised Wilcoxon test,
+    here as a probability. A pair is decided when the earlier time is an observed event (a censored run had not
+    reached it by its own end, which came later); a pair whose earlier time is censored, or two censored runs, is
+    undecidable. With one budget for every run it differs from :func:`probability_of_improvement` of the times (the
+    censored ones at the budget) only where an event falls on the budget's last step."""
+    a, b = np.asarray(x, dtype=np.float64), np.asarray(y, dtype=np.float64)
+    if a.size == 0 or b.size == 0:
+        raise ValueError("both arms need runs")
+    ta, ea = a[:, 0][:, None], a[:, 1][:, None] > 0
+    tb, eb = b[:, 0][None, :], b[:, 1][None, :] > 0
+    wins = ea & ((ta < tb) | ((ta == tb) & ~eb))  # x's event first (at a tie, before y's censoring)
+    losses = eb & ((tb < ta) | ((ta == tb) & ~ea))
+    return float((wins.sum() + 0.5 * (wins.size - wins.sum() - losses.sum())) / wins.size)
+
+
 def probability_of_improvement_ci(
     x: ArrayLike, y: ArrayLike, *, level: float = CI_LEVEL, resamples: int = RESAMPLES, seed: int = 0
 ) -> tuple[float, tuple[float, float] | None]:

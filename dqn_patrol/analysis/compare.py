@@ -18,7 +18,12 @@ from typing import Any
 
 import numpy as np
 
-from dqn_patrol.analysis.censored import censored_iqm, km_median, probability_of_improvement_ci
+from dqn_patrol.analysis.censored import (
+    censored_improvement,
+    censored_iqm,
+    km_median,
+    probability_of_improvement_ci,
+)
 from dqn_patrol.analysis.claims import MIN_SEEDS
 from dqn_patrol.analysis.curves import CURVE_RESAMPLES, iqm_band, scalar_curves
 from dqn_patrol.analysis.jobs import Job
@@ -34,6 +39,7 @@ NOT_A_GROUP_KEY = frozenset(
         "device",
         "train.progress",
         "train.checkpoint_every",
+        "train.checkpoint_every_s",
         "train.log_every",
         "train.log_stats_every",
     }
@@ -67,7 +73,19 @@ def group_of(overrides: Sequence[str], common: frozenset[str] = frozenset()) -> 
 
 
 def trained_overrides(overrides: Sequence[str]) -> frozenset[str]:
-    return frozenset(o.lstrip("+") for o in overrides if not _ignored(o.split("=", 1)[0].lstrip("+~")))
+    """The overrides that change what is trained, each as Hydra writes a sweep's (``false`` and ``False``, ``1e-3``
+    and ``0.001`` are one value), so a single run and a sweep's job of one setting pool into one group."""
+    return frozenset(canonical(o) for o in overrides if not _ignored(o.split("=", 1)[0].lstrip("+~")))
+
+
+def canonical(override: str) -> str:
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+
+    try:
+        parsed = OverridesParser.create().parse_overrides([override.lstrip("+")])[0]
+    except Exception:  # Hydra's parser error: keep the text as it was recorded
+        return override.lstrip("+")
+    return f"{parsed.get_key_element()}={parsed.get_value_element_as_str()}"
 
 
 def _ignored(key: str) -> bool:
@@ -111,11 +129,12 @@ def present(measure: Measure, jobs: Sequence[Job]) -> bool:
 def arm(measure: Measure, runs: Sequence[Job]) -> np.ndarray:
     """The measure over ``runs``: values (bools as 0/1), or for a time rows of (env step or its censoring at the
     run's env_steps, observed)."""
-    if measure.kind == "time":
+    if measure.kind == "time":  # a run with neither (no env_steps in its metrics) is left out
         rows = []
         for j in runs:
-            t = j.value(measure.key)
-            rows.append((float(t), 1.0) if t is not None else (float(j.value("env_steps") or 0), 0.0))
+            t, end = j.value(measure.key), j.value("env_steps")
+            if t is not None or end is not None:
+                rows.append((float(t), 1.0) if t is not None else (float(end), 0.0))
         return np.array(rows, dtype=np.float64).reshape(len(rows), 2)
     return np.array([float(j.value(measure.key)) for j in runs if j.value(measure.key) is not None])
 
@@ -149,12 +168,13 @@ def _ci(ci: tuple[float, float] | None, fmt: str) -> str:
 
 
 def improvement(measure: Measure, a: np.ndarray, b: np.ndarray, resamples: int, seed: int) -> str:
-    """P(a run of A does better than a run of B), ties half (Agarwal et al. 2021), with its interval."""
-    if measure.kind == "time":  # lower is better; censored runs enter at their end (exact with one budget)
-        x, y = a[:, 0], b[:, 0]
-    else:  # higher is better: the same statistic on negated values
-        x, y = -a, -b
-    p, ci = probability_of_improvement_ci(x, y, resamples=resamples, seed=seed)
+    """P(a run of A does better than a run of B), ties half (Agarwal et al. 2021), with its interval; for a time,
+    pairs that censoring leaves undecided count half too (Gehan's scoring: runs may end at different env steps)."""
+    if measure.kind == "time":  # fewer env steps is better
+        p, ci = stratified_bootstrap_ci([a, b], censored_improvement, resamples=resamples, seed=seed)
+        return f"{p:.2f} {_ci(ci, '.2f')}"
+    # higher is better: the statistic of "lower is better" on negated values
+    p, ci = probability_of_improvement_ci(-a, -b, resamples=resamples, seed=seed)
     return f"{p:.2f} {_ci(ci, '.2f')}"
 
 
@@ -164,8 +184,11 @@ def pairs(groups: Sequence[str]) -> list[tuple[str, str]]:
     return [(g, groups[0]) for g in groups[1:]]
 
 
-def report(jobs: Sequence[Job], sweeps: Sequence[Path], resamples: int = RESAMPLES, seed: int = 0) -> str:
-    """The markdown report: the groups, each measure's table, the probabilities of improvement, the failed runs."""
+def report(
+    jobs: Sequence[Job], sweeps: Sequence[Path], resamples: int = RESAMPLES, seed: int = 0, curves: bool = True
+) -> str:
+    """The markdown report: the groups, each measure's table, the probabilities of improvement, the failed runs,
+    and (``curves``: the figure was drawn) the curves."""
     groups = groups_in_order(jobs)
     measures = [m for m in MEASURES if present(m, jobs)]
     sizes = {g: len(runs_of(jobs, g)) for g in groups}
@@ -212,7 +235,8 @@ def report(jobs: Sequence[Job], sweeps: Sequence[Path], resamples: int = RESAMPL
             "P(a run of A does better than a run of B), ties counted half, with its 95% stratified-bootstrap "
             "interval: 0.5 is no difference"
             + ("" if len(groups) <= MAX_PAIRS_GROUPS else f"; each group against {groups[0]}")
-            + ". Better is higher, except for env steps.",
+            + ". Better is higher, except for env steps, where a pair that censoring leaves undecided (a run without "
+            "a loop that ended before the other's came) counts half too (Gehan's scoring).",
             "",
             "| A | B | " + " | ".join(m.label for m in directed) + " |",
             "|---|---|" + "---|" * len(directed),
@@ -225,7 +249,17 @@ def report(jobs: Sequence[Job], sweeps: Sequence[Path], resamples: int = RESAMPL
     failed = [j for j in jobs if not j.finished]
     if failed:
         lines += ["## Failed runs", "", *(f"- {j.path}: {j.reason}" for j in failed), ""]
-    lines += ["## Curves", "", "![curves](curves.png)", ""]
+    if curves:
+        lines += [
+            "## Curves",
+            "",
+            "Each group's IQM over runs with its 95% stratified-bootstrap band, at the env steps every run of the "
+            "group evaluated (a group whose runs stop at their first greedy loop ends with its shortest run); the "
+            "share of runs with a greedy loop by each env step, up to the first end of a run without one.",
+            "",
+            "![curves](curves.png)",
+            "",
+        ]
     return "\n".join(lines)
 
 
@@ -257,9 +291,15 @@ def curve_tags(jobs: Sequence[Job]) -> dict[str, dict[Path, dict[int, float]]]:
     return by_tag
 
 
+def share_horizon(rows: np.ndarray) -> float:
+    """How far the share of runs with a loop is known for every run: to the earliest end of a run without one (a
+    run that completed one is known to have done so at any later step), else to the last event."""
+    censored = rows[rows[:, 1] == 0, 0]
+    return float(censored.min()) if censored.size else float(rows[:, 0].max(initial=0.0))
+
+
 def completion_share(rows: np.ndarray, grid: np.ndarray) -> np.ndarray:
-    """The share of runs whose first greedy loop came by each env step of ``grid`` (their runs all last so
-    long: the grid ends at the group's shortest run)."""
+    """The share of runs whose first greedy loop came by each env step of ``grid`` (up to :func:`share_horizon`)."""
     done = rows[:, 1] > 0
     return np.array([np.mean(done & (rows[:, 0] <= t)) for t in grid])
 
@@ -294,8 +334,9 @@ def curves_figure(jobs: Sequence[Job], resamples: int = CURVE_RESAMPLES, seed: i
                 steps, mid, lo, hi = iqm_band(curves, resamples=resamples, seed=seed)
             else:
                 x = arm(loop, runs)
-                end = float(min(j.value("env_steps") or 0 for j in runs))
-                steps = list(np.linspace(0, end, 101))
+                if not len(x):
+                    continue
+                steps = list(np.linspace(0, share_horizon(x), 101))
                 grid = np.asarray(steps)
                 mid = completion_share(x, grid)
                 _, band = _share_band(x, grid, resamples, seed)

@@ -27,8 +27,8 @@ MOVES_4: tuple[Cell, ...] = ((-1, 0), (1, 0), (0, -1), (0, 1))
 MOVES_8: tuple[Cell, ...] = (*MOVES_4, (-1, -1), (-1, 1), (1, -1), (1, 1))
 
 BUILTIN_MAPS = ("ring30", "corridor30")
-# The largest map file, in rows and in columns: larger ones are refused before they are read. At this side a map
-# is checked and its route built in a few seconds (docs/maps.md gives the measured start-up time by side).
+# The largest map, in rows and in columns: larger ones are refused at once (a file too long for one, unread). A
+# run's start-up (the route, the optimum's note, the step tables) grows with the cells: seconds at this side.
 MAX_MAP_SIDE = 200
 _ASCII_CHARS = set("#.S123456789")
 

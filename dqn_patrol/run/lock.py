@@ -150,8 +150,13 @@ def hold_sweep_dir(sweep_dir: Path) -> None:
     this sweep's own jobs, here or in other processes, take their dirs' locks below it (shared ones on it)."""
     acquire(sweep_dir, "hydra.sweep.dir")
     fds, _ = _held[resolve(sweep_dir)]
-    if fds:
-        fcntl.flock(fds[-1], fcntl.LOCK_SH)  # exclusive while it was checked, shared while the sweep runs
+    if not fds:  # no flock here at all: nothing to hold
+        return
+    try:  # exclusive while it was checked, shared while the sweep runs (the last descriptor is the dir's own)
+        fcntl.flock(fds[-1], fcntl.LOCK_SH | fcntl.LOCK_NB)
+    except BlockingIOError:  # the conversion is not atomic: another writer came in between
+        release(sweep_dir)
+        raise RunDirBusy(RunDirBusy.message(sweep_dir)) from None
 
 
 def release(run_dir: Path) -> None:
