@@ -368,3 +368,21 @@ def test_seeds_for_noninferiority_by_hand():
     # p1 = p2 = 0.5, margin 0.25: (1.6449 + 0.8416)^2 (0.25 + 0.25) / 0.25^2 = 6.183 * 8 = 49.5 -> 50
     assert seeds_for_noninferiority(10, 20, 10, 20, 0.25) == 50
     assert seeds_for_noninferiority(5, 20, 12, 20, 0.25) is None  # -0.35: past the margin
+
+
+def test_fisher_greater_and_its_exact_power():
+    from math import comb
+
+    from dqn_patrol.analysis.stats import fisher_exact, fisher_greater, fisher_power
+
+    # 1/8 against 6/8: the tables with 6 or 7 of the 7 successes in the second group
+    tail = (comb(8, 6) * comb(8, 1) + comb(8, 7) * comb(8, 0)) / comb(16, 7)
+    assert fisher_greater(1, 8, 6, 8) == pytest.approx(tail)
+    assert fisher_greater(3, 10, 3, 10) > 0.5 and fisher_greater(0, 10, 10, 10) < 1e-5
+    assert fisher_greater(1, 8, 6, 8) <= fisher_exact(1, 8, 6, 8)  # one tail of the two-sided test
+    # power by simulation agrees with the exact sum
+    rng = np.random.default_rng(0)
+    k1, k2 = rng.binomial(12, 0.2, 4000), rng.binomial(12, 0.7, 4000)
+    simulated = np.mean([fisher_greater(a, 12, b, 12) <= 0.05 for a, b in zip(k1, k2, strict=True)])
+    assert fisher_power(0.2, 0.7, 12, 0.05) == pytest.approx(simulated, abs=0.03)
+    assert fisher_power(0.3, 0.3, 12, 0.05) <= 0.05  # the exact test keeps its level

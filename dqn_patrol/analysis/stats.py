@@ -125,6 +125,31 @@ def fisher_exact(k1: int, n1: int, k2: int, n2: int) -> float:
     return min(1.0, tail / math.comb(n1 + n2, total))
 
 
+def fisher_greater(k1: int, n1: int, k2: int, n2: int) -> float:
+    """One-sided p of Fisher's exact test that the second rate exceeds the first: given the margins, the chance of
+    a second-group count of ``k2`` or more (the upper hypergeometric tail). Exact, in integers."""
+    if not (0 <= k1 <= n1 and 0 <= k2 <= n2) or n1 + n2 == 0:
+        raise ValueError(f"{k1}/{n1} vs {k2}/{n2}: need 0 <= k <= n")
+    total = k1 + k2
+    upper = sum(math.comb(n2, x) * math.comb(n1, total - x) for x in range(k2, min(n2, total) + 1))
+    return upper / math.comb(n1 + n2, total)
+
+
+def fisher_power(p1: float, p2: float, n: int, alpha: float) -> float:
+    """The power of :func:`fisher_greater` at level ``alpha`` with ``n`` runs an arm, if the true rates are ``p1``
+    and ``p2``: the probability, summed exactly over every pair of counts, that the test rejects. A planning
+    figure for a study's seeds (no normal approximation: at 20-40 seeds an arm the exact test is what is used)."""
+    binom = [[math.comb(n, k) * p**k * (1 - p) ** (n - k) for k in range(n + 1)] for p in (p1, p2)]
+    return float(
+        sum(
+            binom[0][k1] * binom[1][k2]
+            for k1 in range(n + 1)
+            for k2 in range(n + 1)
+            if fisher_greater(k1, n, k2, n) <= alpha
+        )
+    )
+
+
 def newcombe_difference(k1: int, n1: int, k2: int, n2: int, level: float = CI_LEVEL) -> tuple[float, float]:
     """The interval of the difference of rates k1/n1 - k2/n2 from the two Wilson intervals (Newcombe 1998,
     Stat. Med. 17:873, method 10, the "hybrid score" interval): with (l_i, u_i) the Wilson interval of rate p_i at
