@@ -143,7 +143,9 @@ def test_learning_every_agent_of_a_default_batch_patrols_ring30(tmp_path):
 PRESETS = [a for a in ALGOS if a != "dqn"]  # every file of conf/algo/
 
 
-@pytest.mark.parametrize("algo", PRESETS)
+@pytest.mark.parametrize(  # make test: rainbow_lite and rainbow, which hold every other preset's part
+    "algo", [a if a.startswith("rainbow") else pytest.param(a, marks=pytest.mark.slow) for a in PRESETS]
+)
 def test_every_preset_batched_equals_its_single_runs(tmp_path, algo, monkeypatch):
     """Each extension preset: seed 1 in a batch of 2 is its single run, bit for bit (losses and metrics).
 

@@ -172,7 +172,7 @@ def test_the_cli_trains_a_gymnasium_env_and_evaluates_it(tmp_path):
 @pytest.mark.parametrize(
     ("override", "words"),
     [
-        ("env.id=NoSuchEnv-v0", ["env.id=NoSuchEnv-v0", "NoSuchEnv"]),
+        pytest.param("env.id=NoSuchEnv-v0", ["env.id=NoSuchEnv-v0", "NoSuchEnv"], marks=pytest.mark.slow),
         pytest.param(
             "env.id=no_such_module:Env-v0", ["env.id=no_such_module:Env-v0", "no_such_module"], marks=pytest.mark.slow
         ),

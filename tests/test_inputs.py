@@ -204,11 +204,15 @@ def test_a_ctrl_c_inside_a_class_being_made_is_still_a_ctrl_c():
     assert not _caused_by_ctrl_c(RuntimeError("another error"))
 
 
-def test_a_flag_between_overrides_is_put_before_them_for_hydra(tmp_path):
+def test_a_flag_between_overrides_is_put_before_them_for_hydra():
     """Hydra's parser refuses `seed=0 -m x=1` in a usage text; the pre-check hands Hydra its flags first."""
     from dqn_patrol.train import flags_first
 
     assert flags_first(["seed=0", "-m", "mu=0,0.5", "-cn", "config"]) == ["-m", "-cn", "config", "seed=0", "mu=0,0.5"]
+
+
+@pytest.mark.slow
+def test_a_flag_between_overrides_runs_through_the_cli(tmp_path):
     sweep = tmp_path / "sweep"
     proc = train_cli("seed=0", "-m", *SHORT, f"hydra.sweep.dir={sweep}")
     assert proc.returncode == 0, proc.stderr
