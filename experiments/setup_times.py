@@ -7,7 +7,7 @@ Each round clones this repository's HEAD into a temporary dir, as a newcomer wou
   uv too where it is bootstrapped), then the venv's size (``du``);
 - ``make install`` in a second fresh clone with the caches the first filled (a second checkout on the same
   machine);
-- ``make test`` in the first clone (its venv installed).
+- ``make test`` in the first clone (its venv installed), then the README's Python example there.
 
 The rounds alternate the three. The file keeps each command's wall and CPU seconds and the load average before it
 (the machine may be shared), the CPU (``/proc/cpuinfo``), its logical CPUs and the date; the README's sentence of
@@ -51,13 +51,20 @@ def duration(seconds: float) -> str:
 def readme_sentence(times: dict[str, Any]) -> str:
     """The README's sentence of set-up times, every figure from ``times`` (tests/test_readme.py holds them equal)."""
     m = times["median"]
+    # a file measured before the example was timed has no example_s
+    example = f"; the Python example below took {duration(m['example_s'])}" if "example_s" in m else ""
     return (
         f"On a fresh clone `make install` took {duration(m['install_s'])} with empty package caches "
         f"({duration(m['install_warm_s'])} with them filled) into a {m['venv_mb']:,} MB `.venv`, and `make test` "
-        f"{duration(m['test_s'])}: medians, on an {times['cpu']} ({times['logical_cpus']} "
+        f"{duration(m['test_s'])}{example}: medians, on an {times['cpu']} ({times['logical_cpus']} "
         f"logical CPUs, shared), {times['date']}, from `experiments/setup/times.json` (`make time-setup` measures "
         "again)."
     )
+
+
+def python_example() -> str:
+    """The README's Python example (its first python block), as a newcomer runs it in a fresh clone."""
+    return re.findall(r"```python\n(.*?)```", README.read_text(), flags=re.S)[0]
 
 
 def timed(cmd: list[str], cwd: Path, env: dict[str, str], log: Path) -> dict[str, Any]:
@@ -91,6 +98,7 @@ def round_of(work: Path, env: dict[str, str], i: int) -> dict[str, Any]:
     shutil.rmtree(second)
     test = timed(["make", "test"], first, env, work / f"test{i}.log")
     summary = (work / f"test{i}.log").read_text().strip().splitlines()[-1]
+    example = timed([str(first / ".venv" / "bin" / "python"), "-c", python_example()], first, env, work / f"ex{i}.log")
     shutil.rmtree(first)
     shutil.rmtree(caches)
     print(f"round {i}: install {install['s']} s ({installer}, {venv_mb} MB), again {warm['s']} s, test {test['s']} s")
@@ -98,6 +106,7 @@ def round_of(work: Path, env: dict[str, str], i: int) -> dict[str, Any]:
         "install": install,
         "install_warm": warm,
         "test": test,
+        "example": example,
         "venv_mb": venv_mb,
         "installer": installer,
         "test_summary": re.sub(r"=+", "", summary).strip(),
@@ -117,6 +126,7 @@ def summary(rounds: list[dict[str, Any]]) -> dict[str, Any]:
             "install_s": statistics.median(r["install"]["s"] for r in rounds),
             "install_warm_s": statistics.median(r["install_warm"]["s"] for r in rounds),
             "test_s": statistics.median(r["test"]["s"] for r in rounds),
+            "example_s": statistics.median(r["example"]["s"] for r in rounds),
             "venv_mb": int(statistics.median(r["venv_mb"] for r in rounds)),
         },
         "runs": rounds,
