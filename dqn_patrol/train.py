@@ -248,11 +248,11 @@ def precheck(argv: list[str]) -> list[str]:
         for job in sweep_checks(overrides) if multirun else [overrides]:
             cfg, run_dir = compose_run(job, config_name=name, config_dir=config_dir)
             check_run(cfg)
-        interpolated = any(a.startswith("hydra.run.dir=") and "${" in a for a in args)
-        if not multirun and not interpolated:  # a sweep's jobs take their own dirs' locks (Hydra names them)
-            claim_run_dir(cfg, given_run_dir(args) or run_dir)
+        if not multirun:  # (an interpolated run dir is Hydra's to resolve: the run then takes its own lock)
+            if not any(a.startswith("hydra.run.dir=") and "${" in a for a in args):
+                claim_run_dir(cfg, given_run_dir(args) or run_dir)
         elif (sweep_dir := given_run_dir(args, "hydra.sweep.dir")) is not None:  # (else a new, timestamped one)
-            try:
+            try:  # a sweep's jobs take their own dirs' locks (Hydra names those dirs as it starts them)
                 hold_sweep_dir(sweep_dir)
             except RunDirBusy:
                 raise RunDirBusy(

@@ -8,9 +8,9 @@ launcher's and the display's keys do not split one. Runs of the same group in se
 from __future__ import annotations
 
 import csv
+import functools
 import io
 import itertools
-import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -26,6 +26,7 @@ from dqn_patrol.analysis.censored import (
 )
 from dqn_patrol.analysis.claims import MIN_SEEDS
 from dqn_patrol.analysis.curves import CURVE_RESAMPLES, iqm_band, scalar_curves
+from dqn_patrol.analysis.figures import axes_grid
 from dqn_patrol.analysis.jobs import Job
 from dqn_patrol.analysis.stats import RESAMPLES, clopper_pearson, iqm, stratified_bootstrap_ci
 from dqn_patrol.analysis.sweep import load_sweep
@@ -64,6 +65,7 @@ MEASURES = (
     Measure("best_score", "best evaluated weights' greedy score", "higher"),
     Measure("final_loss", "final loss (mean of the last learning steps)", ""),
 )
+LOOP = MEASURES[2]  # the env steps to the first greedy loop: also drawn as the share of runs with one
 
 
 def group_of(overrides: Sequence[str], common: frozenset[str] = frozenset()) -> str:
@@ -78,6 +80,7 @@ def trained_overrides(overrides: Sequence[str]) -> frozenset[str]:
     return frozenset(canonical(o) for o in overrides if not _ignored(o.split("=", 1)[0].lstrip("+~")))
 
 
+@functools.cache  # every run of a sweep repeats its overrides: each text parsed once
 def canonical(override: str) -> str:
     from hydra.core.override_parser.overrides_parser import OverridesParser
 
@@ -307,24 +310,13 @@ def completion_share(rows: np.ndarray, grid: np.ndarray) -> np.ndarray:
 def curves_figure(jobs: Sequence[Job], resamples: int = CURVE_RESAMPLES, seed: int = 0) -> Any:
     """One panel per curve: each group's IQM against env steps with its 95% band; for patrol runs also the share of
     runs with a greedy loop by each env step (bootstrap band). ``None`` when there is nothing to draw."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     groups = groups_in_order(jobs)
     tags = curve_tags(jobs)
-    loop = MEASURES[2]
-    panels: list[str] = [*sorted(tags)] + (["first greedy loop"] if present(loop, jobs) else [])
+    panels: list[str] = [*sorted(tags)] + (["first greedy loop"] if present(LOOP, jobs) else [])
     if not panels:
         return None
-    cols = min(len(panels), 3)
-    rows_ = math.ceil(len(panels) / cols)
-    fig, axes = plt.subplots(rows_, cols, figsize=(5.0 * cols, 3.5 * rows_), squeeze=False)
-    flat = list(axes.ravel())
-    for ax in flat[len(panels) :]:
-        ax.set_visible(False)
-    for ax, panel in zip(flat, panels, strict=False):
+    fig, axes = axes_grid(len(panels))
+    for ax, panel in zip(axes, panels, strict=True):
         for g in groups:
             runs = runs_of(jobs, g)
             if panel in tags:
@@ -333,14 +325,12 @@ def curves_figure(jobs: Sequence[Job], resamples: int = CURVE_RESAMPLES, seed: i
                     continue
                 steps, mid, lo, hi = iqm_band(curves, resamples=resamples, seed=seed)
             else:
-                x = arm(loop, runs)
+                x = arm(LOOP, runs)
                 if not len(x):
                     continue
                 steps = list(np.linspace(0, share_horizon(x), 101))
-                grid = np.asarray(steps)
-                mid = completion_share(x, grid)
-                _, band = _share_band(x, grid, resamples, seed)
-                lo, hi = band
+                mid = completion_share(x, np.asarray(steps))
+                lo, hi = _share_band(x, np.asarray(steps), resamples, seed)
             (line,) = ax.plot(steps, mid, label=f"{g} (n={len(runs)})")
             ax.fill_between(steps, lo, hi, color=line.get_color(), alpha=0.2)
         ax.set_title(panel if panel in tags else "runs with a greedy loop so far (share)")
@@ -351,16 +341,14 @@ def curves_figure(jobs: Sequence[Job], resamples: int = CURVE_RESAMPLES, seed: i
     return fig
 
 
-def _share_band(
-    rows: np.ndarray, grid: np.ndarray, resamples: int, seed: int
-) -> tuple[np.ndarray, tuple[np.ndarray, np.ndarray]]:
-    """The completion share on ``grid`` and its 95% percentile-bootstrap band (runs resampled)."""
-    share = completion_share(rows, grid)
+def _share_band(rows: np.ndarray, grid: np.ndarray, resamples: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """The 95% percentile-bootstrap band (runs resampled) of :func:`completion_share` on ``grid``."""
     if len(rows) < 2:
-        return share, (share, share)
+        share = completion_share(rows, grid)
+        return share, share
     rng = np.random.default_rng(seed)
     idx = rng.integers(0, len(rows), size=(resamples, len(rows)))
     done = (rows[:, 1] > 0)[:, None] & (rows[:, 0][:, None] <= grid[None, :])  # (runs, grid)
     boot = done[idx].mean(axis=1)  # (resamples, grid)
     lo, hi = np.quantile(boot, [0.025, 0.975], axis=0)
-    return share, (lo, hi)
+    return lo, hi

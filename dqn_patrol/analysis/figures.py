@@ -27,7 +27,7 @@ def save_figure(fig: Any, path: Path, dpi: int = 100) -> None:
     os.replace(tmp, path)
 
 
-def _grid(n: int) -> tuple[Any, list[Any]]:
+def axes_grid(n: int) -> tuple[Any, list[Any]]:
     # matplotlib only once a figure is drawn, its headless backend chosen before pyplot loads (no display needed).
     import matplotlib
 
@@ -62,7 +62,7 @@ def loss_band(curves: Sequence[np.ndarray]) -> tuple[int, np.ndarray, list[np.nd
 
 def plot_loss_curves(jobs: Sequence[Job], groups: Sequence[str], out: Path) -> None:
     """Figures 7 and 8: per group the median and interquartile band across seeds of the smoothed loss."""
-    fig, axes = _grid(len(groups))
+    fig, axes = axes_grid(len(groups))
     for ax, g in zip(axes, groups, strict=True):
         curves = [j.losses for j in jobs if j.finished and j.group == g and j.losses is not None and len(j.losses)]
         ax.set_title(f"{g} ({len(curves)} runs)", fontsize=10)
@@ -89,7 +89,7 @@ def plot_loss_curves(jobs: Sequence[Job], groups: Sequence[str], out: Path) -> N
 def plot_metrics(jobs: Sequence[Job], groups: Sequence[str], out: Path, resamples: int, seed: int) -> None:
     """Table 2's metrics per group: mean and 95% bootstrap interval, the paper's value as a red cross."""
     table = summarise(jobs, groups, resamples, seed)
-    fig, axes = _grid(len(TABLE_METRICS))
+    fig, axes = axes_grid(len(TABLE_METRICS))
     x = np.arange(len(groups))
     for ax, m in zip(axes, TABLE_METRICS, strict=True):
         for i, g in enumerate(groups):
