@@ -25,6 +25,8 @@ from typing import Any
 
 import numpy as np
 
+from experiments.machine import cpu_model
+
 ROOT = Path(__file__).resolve().parent.parent
 OUT = ROOT / "experiments" / "peer"
 DESIGN = OUT / "design.md"
@@ -384,9 +386,7 @@ def design_commit() -> str:
 
 
 def cpu_name() -> str:
-    info = Path("/proc/cpuinfo").read_text().splitlines() if Path("/proc/cpuinfo").exists() else []
-    model = next((line.split(":", 1)[1].strip() for line in info if line.startswith("model name")), "unknown CPU")
-    return f"{model} ({os.cpu_count()} CPUs)"
+    return f"{cpu_model('unknown CPU')} ({os.cpu_count()} CPUs)"
 
 
 def versions() -> str:

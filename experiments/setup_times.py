@@ -31,15 +31,12 @@ import time
 from pathlib import Path
 from typing import Any
 
+from experiments.machine import cpu_model
+
 ROOT = Path(__file__).resolve().parents[1]
 TIMES = ROOT / "experiments" / "setup" / "times.json"
 README = ROOT / "README.md"
 SENTENCE = re.compile(r"On a fresh clone `make install` took .*?\(`make time-setup` measures\s+again\)\.", re.S)
-
-
-def cpu_model() -> str:
-    info = Path("/proc/cpuinfo").read_text().splitlines() if Path("/proc/cpuinfo").exists() else []
-    return next((line.split(":", 1)[1].strip() for line in info if line.startswith("model name")), "unknown")
 
 
 def duration(seconds: float) -> str:

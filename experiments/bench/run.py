@@ -21,6 +21,7 @@ from typing import Any
 
 from experiments.bench import common, presets, profiling, throughput
 from experiments.bench.common import SECTIONS, Budget, log
+from experiments.machine import cpu_model
 
 
 def _version(module: str) -> str:
@@ -32,8 +33,7 @@ def _version(module: str) -> str:
 
 def header(res: dict[str, Any]) -> list[str]:
     b: Budget = res["budget"]
-    info = Path("/proc/cpuinfo").read_text().splitlines() if Path("/proc/cpuinfo").exists() else []
-    cpu = next((line.split(":", 1)[1].strip() for line in info if line.startswith("model name")), "unknown")
+    cpu = cpu_model()
     versions = ", ".join(f"{m} {_version(m)}" for m in ("torch", "numpy", "gymnasium", "stable_baselines3"))
     return [
         "# dqn_patrol benchmark (`make bench`)",
