@@ -8,7 +8,7 @@ SEEDS    ?= 20
 LAUNCHER ?= joblib
 BATCHED  ?= 1
 
-.PHONY: install train test test-all test-tune test-slurm test-ray slurm-up slurm-down ray-up ray-down lint tensorboard table2 extensions study classic pretrained tune faults bench peer time-setup clean
+.PHONY: install train test test-all test-tune test-slurm test-ray slurm-up slurm-down ray-up ray-down lint tensorboard table2 extensions study mechanism classic pretrained tune faults bench peer time-setup clean
 
 install: $(STAMP)
 
@@ -93,6 +93,14 @@ extensions: install
 STUDY_ARGS ?=
 study: install
 	$(PY) -m experiments.study $(STUDY_ARGS)
+
+# The mechanism study (experiments/mechanism.py), pre-registered in experiments/mechanism/design.md: dqn, double,
+# nstep x mu / (1 - gamma) x gamma, 40 seeds a cell, budgets from a pilot; restartable. Only the full study writes
+# experiments/mechanism/; MECHANISM_ARGS="--seeds 2 --pilot-seeds 2 --budgets 1000,2000 --eval-period 1000" is a
+# quick one (its report goes beside its sweep).
+MECHANISM_ARGS ?=
+mechanism: install
+	$(PY) -m experiments.mechanism $(MECHANISM_ARGS)
 
 # The committed pretrained agent: the paper's changeable-mu DQN on ring30, seed 0, trained to its first greedy
 # loop; only what evaluate reads is kept (python -m dqn_patrol.evaluate pretrained/changeable_ring30 --gif).

@@ -50,6 +50,23 @@ F_GRID = ((0.9, (0.055, 0.065, 0.07)), (0.95, (0.03, 0.035, 0.045)))
 PARTS = "ABCDEF"
 
 
+MARGIN = 0.25  # TOST's equivalence margin on a completion difference, for every "no difference" the report says
+
+# Every p value the report prints, in order: (what it tests, p). The report ends with all of them Holm-adjusted as
+# one family, the study's 72 cells being one study (Holm 1979).
+Tests = list[tuple[str, float]]
+
+
+def equivalence(k1: int, n1: int, k2: int, n2: int) -> str:
+    """TOST on a completion difference at MARGIN: the words a "no difference" needs (or says it lacks)."""
+    from dqn_patrol.analysis.stats import tost_proportions
+
+    eq = tost_proportions(k1, n1, k2, n2, MARGIN)
+    p = max(eq.p_low, eq.p_high)
+    verdict = "equivalent" if eq.equivalent else "not shown equivalent"
+    return f"{verdict} within +-{MARGIN:g} (TOST p = {p:.2g}, 90% CI [{eq.interval[0]:+.2f}, {eq.interval[1]:+.2f}])"
+
+
 def loiter_threshold(gamma: float, k: float) -> float:
     """Part A's refined threshold (1 - gamma) gamma^(k-1), k the steps to a target along cells that pay no bonus.
 
@@ -113,6 +130,11 @@ def cells(budget: int = BUDGET) -> list[Cell]:
                 over = [*base, f"env.map={env_map}", f"env.map_seed={map_seed}", f"env.segments={segments}", f"mu={mu}"]
                 out.append(_cell("E", factors, over))
     return out
+
+
+def finished(run_dir: Path, seeds: int) -> bool:
+    """Whether every seed of a batched job has written its metrics (the last file a finished run writes)."""
+    return all((run_dir / (f"seed{s}" if seeds > 1 else "") / "metrics.json").is_file() for s in range(seeds))
 
 
 def run_cell(cell: Cell, seeds: int, sweep: Path) -> tuple[str, float]:
@@ -221,7 +243,7 @@ def route_steps() -> list[int]:
     return np.diff([0, *env.route.targets]).tolist()
 
 
-def part_a(rows: list[dict[str, Any]], out: Path) -> list[str]:
+def part_a(rows: list[dict[str, Any]], out: Path, tests: Tests) -> list[str]:
     from dqn_patrol.analysis.stats import clopper_pearson, fisher_exact
 
     a = [r for r in rows if r["part"] == "A"]
@@ -265,6 +287,7 @@ def part_a(rows: list[dict[str, Any]], out: Path) -> list[str]:
             lo_b, hi_b = clopper_pearson(done(below), total(below))
             lo_a, hi_a = clopper_pearson(done(above), total(above))
             p = fisher_exact(done(below), total(below), done(above), total(above))
+            tests.append((f"A, {label}: completion where loitering should not pay against where it should", p))
             lines.append(
                 f"- By {label}: where loitering should not pay (mu > 0, {len(below)} cells) "
                 f"{done(below)}/{total(below)} runs completed the loop {_pct(lo_b, hi_b)}; where it should "
@@ -275,7 +298,7 @@ def part_a(rows: list[dict[str, Any]], out: Path) -> list[str]:
     return [*lines, "", "![completion against mu / (1 - gamma)](boundary.png)", ""]
 
 
-def part_f(rows: list[dict[str, Any]]) -> list[str]:
+def part_f(rows: list[dict[str, Any]], tests: Tests) -> list[str]:
     from dqn_patrol.analysis.stats import clopper_pearson, fisher_exact
 
     f = [r for r in rows if r["part"] == "F"]
@@ -300,10 +323,12 @@ def part_f(rows: list[dict[str, Any]]) -> list[str]:
         kb, nb = sum(r["completed"] for r in below), sum(r["n_seeds"] for r in below)
         ka, na = sum(r["completed"] for r in above), sum(r["n_seeds"] for r in above)
         held = all(r["completed"] == 0 for r in above) and all(r["completed"] > 0 for r in below)
+        p = fisher_exact(kb, nb, ka, na)
+        tests.append(("F: completion below the refined threshold against above it", p))
         lines += [
             "",
             f"- Below: {kb}/{nb} runs completed {_pct(*clopper_pearson(kb, nb))}; above: {ka}/{na} "
-            f"{_pct(*clopper_pearson(ka, na))} (Fisher's exact test p = {fisher_exact(kb, nb, ka, na):.2g}). "
+            f"{_pct(*clopper_pearson(ka, na))} (Fisher's exact test p = {p:.2g}; {equivalence(kb, nb, ka, na)}). "
             + ("Every cell went as predicted." if held else "Not every cell went as predicted: see the table."),
         ]
     bands: dict[str, list[int]] = {}
@@ -455,15 +480,27 @@ def plot_survival(curves: list[tuple[str, np.ndarray, np.ndarray]], path: Path, 
     save_figure(fig, path, dpi=110)
 
 
-def part_c(rows: list[dict[str, Any]], runs: dict[str, list[dict[str, Any]]], budget: int, out: Path) -> list[str]:
+SHAPING_SIGNAL = {
+    "potential": "eq. (7)'s bonus as a potential (the map's bonus cells)",
+    "progress": "the exact walking distance to the target (a privileged signal: the agent's view does not hold it)",
+}
+
+
+def part_c(
+    rows: list[dict[str, Any]], runs: dict[str, list[dict[str, Any]]], budget: int, out: Path, tests: Tests
+) -> list[str]:
     from dqn_patrol.analysis.censored import probability_of_improvement_ci
+    from dqn_patrol.analysis.stats import fisher_exact
 
     ref = {r["mu"]: r for r in rows if r["part"] == "A" and r["gamma"] == 0.9}
     lines = [
         "## C. Potential-based shaping",
         "",
         "Theory (Ng et al. 1999): with F = gamma Phi(s') - Phi(s) the optimal policy is mu = 0's, so shaping "
-        "should complete the loop as mu = 0 does, where eq. (7)'s bonus at mu = 0.5 does not.",
+        "should complete the loop as mu = 0 does, where eq. (7)'s bonus at mu = 0.5 does not. Each shaping is "
+        "named by the signal its potential Phi is built from: "
+        + "; ".join(f"{k}, {v}" for k, v in SHAPING_SIGNAL.items())
+        + ".",
         "",
         "| mu | reward | completed | 95% CI | IQM learning steps to first loop [95% CI] |",
         "|---|---|---|---|---|",
@@ -485,9 +522,18 @@ def part_c(rows: list[dict[str, Any]], runs: dict[str, list[dict[str, Any]]], bu
             "",
             f"Measured at mu = 0.5: {said}, against {ref[0.0]['completed']}/{ref[0.0]['n_seeds']} for mu = 0. The "
             "theorem is about the optimal policy, not about how soon DQN finds it: a shaping term that differs "
-            "from mu = 0's rewards by +-mu around every safe cell can still slow learning down, while one that "
-            "points towards the target speeds it up.",
+            "from mu = 0's rewards by +-mu around every safe cell can still slow learning down, while one built "
+            "from the exact walking distance to the target, information the agent is not given, speeds it up. "
+            "That is a result about a privileged signal, not a remedy for eq. (7)'s bonus.",
         ]
+    k0, n0 = ref[0.0]["completed"], ref[0.0]["n_seeds"]
+    for r in (r for r in rows if r["part"] == "C"):
+        p = fisher_exact(r["completed"], r["n_seeds"], k0, n0)
+        tests.append((f"C: completion, mu = {r['mu']:g} shaping: {r['shaping']} against mu = 0", p))
+        lines.append(
+            f"- mu = {r['mu']:g}, shaping: {r['shaping']}, against mu = 0: {r['completed']}/{r['n_seeds']} and "
+            f"{k0}/{n0}, Fisher's exact test p = {p:.2g}; {equivalence(r['completed'], r['n_seeds'], k0, n0)}."
+        )
     lines.append("")
     base = steps_to_loop(runs[ref[0.0]["cell"]], budget)[0]
     for label, times, _ in curves[1:]:
@@ -505,7 +551,7 @@ def part_c(rows: list[dict[str, Any]], runs: dict[str, list[dict[str, Any]]], bu
     return [*lines, ""]
 
 
-def part_d(rows: list[dict[str, Any]], runs: dict[str, list[dict[str, Any]]], budget: int) -> list[str]:
+def part_d(rows: list[dict[str, Any]], runs: dict[str, list[dict[str, Any]]], budget: int, tests: Tests) -> list[str]:
     d = [r for r in rows if r["part"] == "D"]
     never = next(r for r in rows if r["part"] == "A" and r["gamma"] == 0.9 and r["mu"] == 0.05)
     lines = [
@@ -527,6 +573,9 @@ def part_d(rows: list[dict[str, Any]], runs: dict[str, list[dict[str, Any]]], bu
         lo, hi = paired if paired is not None else (float("nan"), float("nan"))
         lo_u, hi_u = interval([t["mu1e6"], t["changeable"]], lambda a, b: float(np.median(b) / np.median(a)))
         below, above, p = sign_test(t["mu1e6"], t["changeable"])
+        tests.append(("D: A/A control, learning steps to the first loop, changeable against mu1e6 (sign test)", p))
+        aa_eq = equivalence(aa["changeable"]["completed"], aa["changeable"]["n_seeds"], aa["mu1e6"]["completed"],
+                            aa["mu1e6"]["n_seeds"])  # fmt: skip
         lines += [
             f"| mu1e6 (the A/A control's first arm) | {_row(aa['mu1e6'])} |",
             f"| changeable (1e-6, then 0 from step 500) | {_row(aa['changeable'])} |",
@@ -534,7 +583,7 @@ def part_d(rows: list[dict[str, Any]], runs: dict[str, list[dict[str, Any]]], bu
             f"A/A control: changeable over mu1e6, median learning steps to the first loop: {ratio:.2f}, paired "
             f"95% CI [{lo:.2f}, {hi:.2f}], unpaired [{lo_u:.2f}, {hi_u:.2f}]; {same} of {len(t['mu1e6'])} seeds "
             f"reach their first loop at the same learning step in both; sign test on the pairs: changeable sooner "
-            f"in {above}, later in {below}, p = {p:.3g}.",
+            f"in {above}, later in {below}, p = {p:.3g}. Completion, changeable against mu1e6: {aa_eq}.",
         ]
     return [*lines, ""]
 
@@ -577,14 +626,59 @@ def plot_generality(rows: list[dict[str, Any]], path: Path) -> None:
     save_figure(fig, path, dpi=110)
 
 
-def report(seeds: int, sweep: Path, out: Path, todo: list[Cell], env_steps: int) -> None:
-    from dqn_patrol.analysis.stats import small_sample_warning
+# runs.csv: one row per run, every per-run value the report is computed from (the report reads nothing else).
+RUN_COLUMNS = ("cell", "seed", "first_greedy_loop_learn_step", "greedy_loop_completed", "total_training_steps",
+               "env_steps", "final_loss", "loss_auc")  # fmt: skip
 
+
+def write_runs(runs: dict[str, list[dict[str, Any]]], path: Path) -> None:
+    with path.open("w", newline="") as fh:
+        writer = csv.writer(fh, lineterminator="\n")
+        writer.writerow(RUN_COLUMNS)
+        for name, rs in runs.items():
+            for r in rs:
+                writer.writerow([name, *("" if r.get(k) is None else r[k] for k in RUN_COLUMNS[1:])])
+
+
+def read_runs(path: Path) -> dict[str, list[dict[str, Any]]]:
+    """runs.csv back as each cell's runs, typed as metrics.json had them."""
+    ints = {"seed", "first_greedy_loop_learn_step", "total_training_steps", "env_steps"}
+    out: dict[str, list[dict[str, Any]]] = {}
+    with path.open(newline="") as fh:
+        for row in csv.DictReader(fh):
+            run: dict[str, Any] = {}
+            for k in RUN_COLUMNS[1:]:
+                v = row[k]
+                if v == "":
+                    run[k] = None
+                elif k == "greedy_loop_completed":
+                    run[k] = v == "True"
+                else:
+                    run[k] = int(v) if k in ints else float(v)
+            out.setdefault(row["cell"], []).append(run)
+    return out
+
+
+def report(seeds: int, sweep: Path, out: Path, todo: list[Cell], env_steps: int) -> None:
+    """Read every run of ``todo`` into ``out``/runs.csv, then write the report from that file alone."""
     budget = (env_steps - 200) // 5  # the learning steps of a run that uses its whole budget
     horizon = min(HORIZON, budget)  # part B's loss AUC (a smoke run's budget may be shorter)
-    runs = {cell.name: read_cell(cell, seeds, sweep, horizon) for cell in todo}
-    rows = [summarise(cell, runs[cell.name], budget) for cell in todo]
     out.mkdir(parents=True, exist_ok=True)
+    write_runs({cell.name: read_cell(cell, seeds, sweep, horizon) for cell in todo}, out / "runs.csv")
+    render(seeds, out, todo, env_steps)
+
+
+def render(seeds: int, out: Path, todo: list[Cell], env_steps: int) -> None:
+    """study.md, cells.csv and the figures from ``out``/runs.csv: the committed runs.csv rebuilds the committed
+    report (tests/test_study.py checks it)."""
+    from dqn_patrol.analysis.stats import small_sample_warning
+
+    budget = (env_steps - 200) // 5
+    horizon = min(HORIZON, budget)
+    runs = read_runs(out / "runs.csv")
+    rows = [summarise(cell, runs[cell.name], budget) for cell in todo]
+    tests: Tests = []
+    walls = json.loads((out / "wall.json").read_text()) if (out / "wall.json").is_file() else []
     columns = list(dict.fromkeys(k for r in rows for k in r))
     with (out / "cells.csv").open("w", newline="") as fh:
         writer = csv.DictWriter(fh, fieldnames=columns)
@@ -603,23 +697,55 @@ def report(seeds: int, sweep: Path, out: Path, todo: list[Cell], env_steps: int)
         'percentile-bootstrap interval (10,000 resamples); "lower bound" marks an IQM whose middle half holds a '
         f"censored run.{small}",
         "",
+        "The budget asks how soon DQN completes a loop, not where it ends up: at this budget even mu = 0 completes "
+        "in only part of its runs (part A), so a cell's completion mixes learning speed with the final policy. The "
+        "mechanism study (`experiments/mechanism/mechanism.md`) runs every seed to 120,000 env steps and scores the "
+        "final weights.",
+        "",
     ]
+    if walls:
+        lines += [
+            f"Training took {sum(walls) / 60:.1f} min on this machine's 2 CPUs, two cells at a time (the sum over "
+            f"{len(walls)} invocation{'s' if len(walls) != 1 else ''} of `python -m experiments.study`).",
+            "",
+        ]
     parts = {r["part"] for r in rows}
     if "A" in parts:
-        lines += part_a(rows, out)
+        lines += part_a(rows, out, tests)
         lines += part_a_survival(rows, runs, budget, out)
     if "F" in parts:
-        lines += part_f(rows)
+        lines += part_f(rows, tests)
     if "B" in parts:
         lines += part_b(rows, runs, horizon, out)
     if "C" in parts and "A" in parts:
-        lines += part_c(rows, runs, budget, out)
+        lines += part_c(rows, runs, budget, out, tests)
     if "D" in parts and "A" in parts:
-        lines += part_d(rows, runs, budget)
+        lines += part_d(rows, runs, budget, tests)
     if "E" in parts:
         lines += part_e(rows, out)
+    lines += multiplicity(tests)
     (out / "study.md").write_text("\n".join(lines))
     print("\n".join(lines))
+
+
+def multiplicity(tests: Tests) -> list[str]:
+    """Every p value above, Holm-adjusted as one family: a finding of the study is one that survives this."""
+    from dqn_patrol.analysis.stats import holm
+
+    if not tests:
+        return []
+    lines = [
+        "## Every test of the study, Holm-adjusted together",
+        "",
+        f"The {len(tests)} p values printed above, as one family (Holm 1979); a difference is claimed only where the "
+        f'adjusted p is below 0.05, and a "no difference" only where TOST shows equivalence within +-{MARGIN:g}.',
+        "",
+        "| test | p | Holm-adjusted p |",
+        "|---|---|---|",
+    ]
+    for (what, p), adj in zip(tests, holm([p for _, p in tests]), strict=True):
+        lines.append(f"| {what} | {p:.2g} | {adj:.2g} |")
+    return [*lines, ""]
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -638,7 +764,16 @@ def main(argv: list[str] | None = None) -> None:
     sweep = args.sweep or SWEEP / f"seeds{args.seeds}" / f"budget{args.budget}"
     full = args.seeds == SEEDS and set(args.parts) == set(PARTS) and args.budget == BUDGET
     out = args.out or (OUT if full else sweep / "report")
+    fresh = [c for c in todo if not finished(sweep / c.name, args.seeds)]
+    t0 = time.perf_counter()
     run(todo, args.seeds, sweep, args.jobs)
+    walls = sweep / "wall.json"  # the seconds of each invocation that trained: an interrupted study's add up
+    seconds = json.loads(walls.read_text()) if walls.is_file() else []
+    if fresh:
+        seconds.append(round(time.perf_counter() - t0, 1))
+        walls.write_text(json.dumps(seconds))
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "wall.json").write_text(json.dumps(seconds))
     report(args.seeds, sweep, out, todo, args.budget)
 
 

@@ -19,7 +19,7 @@
 #                                  the committed seed count (SEEDS=20), else $SWEEP/report, so that a quick run
 #                                  never replaces the committed results
 #   MAX_ENV_STEPS [60000]          env-step budget of a Table 2 run (mu = 0.5 rarely stops on its own)
-#   ABLATION_MAX_ENV_STEPS [30000] env-step budget of an env.segments=1 run
+#   ABLATION_MAX_ENV_STEPS [60000] env-step budget of an env.segments=1 run (the variants' own budget)
 #   BATCHED [1]                    1: each group's seeds train in lockstep in one process (train.num_seeds;
 #                                  the same runs bit for bit, 52 s instead of 78 s for 10 seeds on 2 cores), a
 #                                  seed's operation_time_s being its share of the batch's wall time; 0: one
@@ -39,7 +39,7 @@ SWEEP="${SWEEP:-multirun/table2/seeds$SEEDS}"
 OUT_GIVEN="${OUT:+1}"  # the caller chose OUT: no word about the committed report's seed count
 if [[ "$SEEDS" == "$COMMITTED_SEEDS" ]]; then OUT="${OUT:-experiments/table2}"; else OUT="${OUT:-$SWEEP/report}"; fi
 MAX_ENV_STEPS="${MAX_ENV_STEPS:-60000}"
-ABLATION_MAX_ENV_STEPS="${ABLATION_MAX_ENV_STEPS:-30000}"
+ABLATION_MAX_ENV_STEPS="${ABLATION_MAX_ENV_STEPS:-60000}"
 PYTHON="${PYTHON:-.venv/bin/python}"
 BATCHED="${BATCHED:-1}"
 

@@ -290,7 +290,7 @@ def test_loss_auc():
 
 
 def test_seeds_for_power_from_the_measured_spread_by_hand():
-    from dqn_patrol.analysis.stats import seeds_for_power, seeds_for_power_proportions
+    from dqn_patrol.analysis.stats import seeds_for_power
 
     z = 1.959964 + 0.841621  # two-sided 95% and 80% power
     # paired: log ratios 0.5, 0.5, 1.5, 1.5: mean 1, sd sqrt(1/3); n = z^2 / 3 = 2.62 -> 3 pairs
@@ -303,9 +303,10 @@ def test_seeds_for_power_from_the_measured_spread_by_hand():
     assert seeds_for_power(x, np.exp([-0.25, -0.25, 0.75, 0.75]), paired=True) == math.ceil(16 * z**2 / 3) == 42
     assert seeds_for_power(x, x, paired=True) is None  # no effect
     assert seeds_for_power([1.0], [2.0], paired=False) is None
-    # rates 0.5 and 0.9: z^2 (0.25 + 0.09) / 0.16 = 16.7 -> 17 per arm
-    assert seeds_for_power_proportions(5, 10, 9, 10) == 17
-    assert seeds_for_power_proportions(3, 10, 3, 10) is None
+    # planned for an effect of interest instead of the measured one: the same spread, log ratio log(0.5) for a
+    # claimed halving: n = z^2 (1/3) / log(2)^2 = 5.45 -> 6 pairs, whatever the measured mean
+    assert seeds_for_power(x, y, paired=True, ratio=0.5) == math.ceil(z**2 / 3 / math.log(2) ** 2) == 6
+    assert seeds_for_power(x, x * np.exp([0, 0, 1, 1]), paired=True, ratio=0.5) == 6
 
 
 # --- equivalence (TOST) ------------------------------------------------------------------------------------------

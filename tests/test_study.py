@@ -4,12 +4,13 @@ from __future__ import annotations
 
 import csv
 import json
+import shutil
 import subprocess
 from pathlib import Path
 
 import pytest
 
-from experiments.study import cells
+from experiments.study import cells, render
 from tests.conftest import PYTHON, ROOT
 
 
@@ -55,6 +56,17 @@ def test_a_smoke_study_reports_its_cells_and_a_rerun_trains_nothing(tmp_path):
     again = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=900)
     assert again.returncode == 0 and again.stderr.count("already finished") == 2 * 26
     assert (out / "study.md").read_text() == md
+    assert len(json.loads((out / "wall.json").read_text())) == 1  # the rerun trained nothing: no time added
+    # the report from its per-run file alone: one row per run, and the same study.md
+    runs = list(csv.DictReader((out / "runs.csv").open()))
+    assert len(runs) == 2 * 26 and {"cell", "seed", "first_greedy_loop_learn_step", "loss_auc"} <= set(runs[0])
+    assert "## Every test of the study, Holm-adjusted together" in md and "TOST p = " in md
+    alone = tmp_path / "alone"
+    alone.mkdir()
+    for name in ("runs.csv", "wall.json"):
+        shutil.copy(out / name, alone / name)
+    render(2, alone, [c for c in cells(700) if c.part in "ACD"], 700)
+    assert (alone / "study.md").read_text() == md
 
 
 @pytest.mark.slow

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 import yaml
 
-from dqn_patrol.analysis.aggregate import aggregate
+from dqn_patrol.analysis.aggregate import aggregate, rebuild
 from dqn_patrol.analysis.claims import verdict
 from dqn_patrol.analysis.jobs import group_label
 from dqn_patrol.analysis.stats import bootstrap_mean, bootstrap_ratio
@@ -177,13 +177,14 @@ def test_aggregation_of_a_fake_sweep(fake_sweep: Path, tmp_path: Path):
     assert "| 2/3 [" in completed and "| 0/2 [0%, 84%] |" in completed
     km = next(line for line in md.splitlines() if line.startswith("| Steps to first greedy loop: Kaplan-Meier"))
     assert "not reached" in km  # mu05: no run completed a loop, so no median
-    # claim (b), on the task's measure: median learning steps to the first greedy loop, mu05 (both censored at
-    # their end, 1200) over dqn (1200, 1200, and one censored at 1200) = 1; n = 2 / 3, unpaired; too few runs.
+    # claim (b), on the task's measure: the geometric-mean ratio of learning steps to the first greedy loop, mu05
+    # (both censored at their end, 1200) over dqn (1200, 1200, and one censored at 1200) = 1, censored in both arms
+    # (so neither bound); n = 2 / 3, unpaired; too few runs. Power at the claimed 0.69 with no spread: 2 seeds.
     claim_b = next(line for line in md.splitlines() if line.startswith("| (b) "))
-    assert "1800 / 2600 = 0.69" in claim_b and " | 1 | [1, 1] | 2 / 3 | no | unpaired" in claim_b
+    assert "1800 / 2600 = 0.69" in claim_b and "| geometric-mean ratio of " in claim_b
+    assert " | 1 (censored runs in both arms: neither bound) | [1, 1] | 2 / 3 | no | unpaired" in claim_b
     assert (
-        claim_b.endswith("| too few seeds for a verdict (n = 2 < 5) | n/a |")
-        and "Too few runs for some intervals" in md
+        claim_b.endswith("| too few seeds for a verdict (n = 2 < 5) | 2 |") and "Too few runs for some intervals" in md
     )
     # claim (a) pairs changeable's seeds with mu1e6's: mu1e6 has no finished run, so no pair and no verdict.
     claim_a = next(line for line in md.splitlines() if line.startswith("| (a) "))
@@ -195,6 +196,19 @@ def test_aggregation_of_a_fake_sweep(fake_sweep: Path, tmp_path: Path):
     claim_d = next(line for line in md.splitlines() if line.startswith("| (d) "))
     # no spread: every resample agrees, but 2 seeds get no verdict
     assert " | 5 | [4, 6] | " in claim_d and claim_d.endswith("| too few seeds for a verdict (n = 2 < 5) | 2 |")
+    # every number of table2.md comes from runs.csv (and report.json's sweep, bootstrap and route): rebuilt equal
+    assert rebuild(out) == md
+    assert json.loads((out / "report.json").read_text())["resamples"] == 2000
+
+
+def test_check_rebuilds_a_table_and_refuses_one_its_runs_do_not_give(fake_sweep: Path, tmp_path: Path):
+    out = tmp_path / "out"
+    aggregate(fake_sweep, out, resamples=200)
+    assert cli("dqn_patrol.table2", "--check", str(out)).returncode == 0
+    md = (out / "table2.md").read_text()
+    (out / "table2.md").write_text(md.replace("| 2/3 [", "| 3/3 [", 1))
+    res = cli("dqn_patrol.table2", "--check", str(out))
+    assert res.returncode == 1 and res.stderr.count("\n") == 1 and "differs" in res.stderr
 
 
 def test_cli_exits_1_with_one_line_when_no_job_finished(tmp_path: Path):

@@ -15,14 +15,12 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike
 
-from dqn_patrol.analysis.jobs import Job, group_values
+from dqn_patrol.analysis.jobs import LOSS_HORIZON, Job, group_values
 from dqn_patrol.analysis.stats import (
     bootstrap_ratio,
     clopper_pearson,
     fisher_exact,
-    paired_median_ratio,
     seeds_for_power,
-    seeds_for_power_proportions,
     sign_test,
     small_sample_warning,
     stratified_bootstrap_ci,
@@ -58,27 +56,34 @@ class Claim:
     direction: str
     test: str = "ratio of means, unpaired percentile bootstrap"
     warning: str | None = None
-    needed: int | None = None  # seeds per arm (pairs) to find the measured effect, 80% power (stats.seeds_for_power)
+    needed: int | None = None  # seeds per arm (pairs) to find the claimed effect, 80% power (stats.seeds_for_power)
     arm_sizes: tuple[int, ...] = ()  # runs in each arm (pairs: one arm); below MIN_SEEDS, no verdict
+    bound: str = ""  # "a lower bound" etc. where censored runs make the ratio one (censoring_bound)
+    caveat: str = ""  # what the verdict must be read with (a confound)
 
     @property
     def verdict(self) -> str:
         if self.arm_sizes and min(self.arm_sizes) < MIN_SEEDS:
             return f"too few seeds for a verdict (n = {min(self.arm_sizes)} < {MIN_SEEDS})"
-        return verdict(self.ci, self.claimed, self.direction)
+        said = verdict(self.ci, self.claimed, self.direction)
+        return f"{said}; {self.caveat}" if self.caveat else said
 
 
-def mean_loss_common_horizon(jobs: Sequence[Job], groups: Sequence[str]) -> tuple[dict[str, list[float]], int]:
-    """Per group, each run's mean loss over learning steps 1..T, T the shortest curve among the groups' runs."""
-    runs = [j for j in jobs if j.finished and j.group in groups and j.losses is not None and len(j.losses)]
-    if not runs:
-        return {g: [] for g in groups}, 0
-    horizon = min(len(j.losses) for j in runs if j.losses is not None)
-    out: dict[str, list[float]] = {g: [] for g in groups}
-    for j in runs:
-        assert j.losses is not None
-        out[j.group].append(float(j.losses[:horizon].mean()))
-    return out, horizon
+def loss_auc(jobs: Sequence[Job], groups: Sequence[str]) -> dict[str, list[float]]:
+    """Per group, each run's mean loss over learning steps 1..LOSS_HORIZON (runs that stopped before it have none)."""
+    return {g: group_values(jobs, g, "loss_auc") for g in groups}
+
+
+def censoring_bound(num_censored: int, den_censored: int) -> str:
+    """What a ratio num / den of times with censored runs counted at their end is: a run censored in the numerator
+    can only be slower (the ratio a lower bound), one in the denominator only make it smaller (an upper bound)."""
+    if num_censored and den_censored:
+        return "censored runs in both arms: neither bound"
+    if num_censored:
+        return "a lower bound"
+    if den_censored:
+        return "an upper bound"
+    return ""
 
 
 def _by_seed(jobs: Sequence[Job], group: str, key: str) -> dict[int, float]:
@@ -96,68 +101,66 @@ def claims(jobs: Sequence[Job], resamples: int, seed: int) -> list[Claim]:
         return group_values(jobs, group, key)
 
     def ratio_claim(
-        label: str, paper: str, op: str, num: list[float], den: list[float], claimed: float | None, direction: str
+        label: str,
+        paper: str,
+        op: str,
+        num: list[float],
+        den: list[float],
+        claimed: float | None,
+        direction: str,
+        caveat: str = "",
     ) -> Claim:
         r, ci = bootstrap_ratio(num, den, resamples=resamples, seed=seed)
         return Claim(
-            label,
-            paper,
-            op,
-            r,
-            ci,
-            f"{len(num)} / {len(den)}",
-            claimed,
-            direction,
-            warning=few(num, den),
-            needed=seeds_for_power(den, num, paired=False),
-            arm_sizes=(len(num), len(den)),
-        )
+            label, paper, op, r, ci, f"{len(num)} / {len(den)}", claimed, direction, warning=few(num, den),
+            needed=seeds_for_power(den, num, paired=False, ratio=claimed), arm_sizes=(len(num), len(den)),
+            caveat=caveat,
+        )  # fmt: skip
 
     def few(*arms: ArrayLike) -> str | None:
         return small_sample_warning(*arms) if min(np.size(a) for a in arms) < 5 else None
 
-    def censoring(group: str) -> str:
-        runs = [j for j in jobs if j.finished and j.group == group]
-        n = sum(j.value("first_greedy_loop_learn_step") is None for j in runs)
-        return f"; {group}: all {n} runs censored, so the ratio is a bound" if runs and n == len(runs) else ""
+    def censored(group: str, seeds: Sequence[int] | None = None) -> int:
+        """The runs of ``group`` (of ``seeds``, if given) that never completed a greedy loop."""
+        return sum(
+            j.value("first_greedy_loop_learn_step") is None
+            for j in jobs
+            if j.finished and j.group == group and (seeds is None or j.seed in seeds)
+        )
 
     def steps_claim(label: str, paper: str, num: str, den: str, claimed: float, paired: bool) -> Claim:
-        """Median learning steps to the first greedy loop (censored runs at their end), num / den."""
+        """The geometric-mean ratio of learning steps to the first greedy loop (censored runs at their end),
+        num / den: exp of the mean log ratio, the estimand the power analysis plans for (seeds_for_power)."""
         a, b = _by_seed(jobs, den, TO_LOOP), _by_seed(jobs, num, TO_LOOP)
-        op = f"median {CENSORED}, {num} / {den}"
-        note = censoring(num) + censoring(den)
+        op = f"geometric-mean ratio of {CENSORED}, {num} / {den}"
         if paired:
             seeds = sorted(set(a) & set(b))
             x, y = np.array([a[s] for s in seeds]), np.array([b[s] for s in seeds])
             if len(seeds) == 0:
                 return Claim(label, paper, op, math.nan, None, "0 pairs", claimed, "<", "paired", "no pairs")
-            ratio, ci = paired_median_ratio(x, y, resamples=resamples, seed=seed)
+            d = np.log(y) - np.log(x)
+            ratio, ci = stratified_bootstrap_ci([d], lambda q: float(np.exp(q.mean())), resamples=resamples, seed=seed)
             below, above, p = sign_test(x, y)
-            test = f"paired by seed: bootstrap of pairs; sign test {above} faster / {below} slower, p = {p:.2g}{note}"
-            return Claim(
-                label,
-                paper,
-                op,
-                ratio,
-                ci,
-                f"{len(seeds)} pairs",
-                claimed,
-                "<",
-                test,
-                few(x, y),
-                seeds_for_power(x, y, paired=True),
-                (len(seeds),),
+            bound = censoring_bound(censored(num, seeds), censored(den, seeds))
+            test = (
+                f"paired by seed: bootstrap of pairs; sign test (exact under censoring) {above} faster / {below} "
+                f"slower, p = {p:.2g}"
             )
+            return Claim(
+                label, paper, op, ratio, ci, f"{len(seeds)} pairs", claimed, "<", test, few(x, y),
+                seeds_for_power(x, y, paired=True, ratio=claimed), (len(seeds),), bound,
+            )  # fmt: skip
         x, y = np.array(list(a.values())), np.array(list(b.values()))
         if len(x) == 0 or len(y) == 0:
             return Claim(label, paper, op, math.nan, None, f"{len(y)} / {len(x)}", claimed, "<", "unpaired", "no runs")
         ratio, ci = stratified_bootstrap_ci(
-            [y, x], lambda q, r: float(np.median(q) / np.median(r)), resamples=resamples, seed=seed
+            [y, x], lambda q, r: float(np.exp(np.log(q).mean() - np.log(r).mean())), resamples=resamples, seed=seed
         )
-        test = f"unpaired: stratified bootstrap of each group's runs{note}"
+        test = "unpaired: stratified bootstrap of each group's runs"
+        bound = censoring_bound(censored(num), censored(den))
         return Claim(
             label, paper, op, ratio, ci, f"{len(y)} / {len(x)}", claimed, "<", test, few(x, y),
-            seeds_for_power(x, y, paired=False), (len(y), len(x)),
+            seeds_for_power(x, y, paired=False, ratio=claimed), (len(y), len(x)), bound,
         )  # fmt: skip
 
     def completion_claim() -> Claim:
@@ -187,11 +190,11 @@ def claims(jobs: Sequence[Job], resamples: int, seed: int) -> list[Claim]:
             "<",
             test,
             few(num, den),
-            seeds_for_power_proportions(k2, n2, k1, n1),
+            None,  # the paper gives no size for this claim: no effect of interest to plan for
             (n1, n2),
         )
 
-    common, horizon = mean_loss_common_horizon(jobs, ["mu05", "dqn"])
+    auc = loss_auc(jobs, ["mu05", "dqn"])
     return [
         steps_claim(
             "(a) changeable μ trains ~40% faster than μ = 1e-6",
@@ -212,9 +215,9 @@ def claims(jobs: Sequence[Job], resamples: int, seed: int) -> list[Claim]:
         ratio_claim(
             "(c) its average loss is ~25% smaller under the same training times",
             "ratio ≈ 0.75 (Table 2 says the opposite: 0.040/0.030 = 1.33)",
-            f"mean loss over learning steps 1..{horizon} (the shortest curve of both), mu05 / dqn",
-            common["mu05"],
-            common["dqn"],
+            f"mean loss over learning steps 1..{LOSS_HORIZON} (a fixed horizon), mu05 / dqn",
+            auc["mu05"],
+            auc["dqn"],
             0.75,
             "<",
         ),
@@ -226,6 +229,9 @@ def claims(jobs: Sequence[Job], resamples: int, seed: int) -> list[Claim]:
             v("dqn", "final_loss"),
             None,
             ">",
+            "but confounded by scale: a TD loss grows with the size of the values it fits (Q* reaches "
+            "mu / (1 - gamma) = 5 at mu = 0.5, about 1 at mu = 0), so a larger loss need not mean worse learning; "
+            "(d') is the scale-free test",
         ),
         completion_claim(),
     ]

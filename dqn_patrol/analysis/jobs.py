@@ -18,6 +18,11 @@ import numpy as np
 from dqn_patrol.analysis.paper import VARIANT_ORDER
 from dqn_patrol.convergence import convergence_step, loss_at_convergence
 
+# The loss measures' fixed horizon, in learning steps: a run's mean loss (AUC) and t90 over steps 1..LOSS_HORIZON.
+# Fixed, so that the estimand does not move with the seeds (a horizon at the shortest run shrinks as runs are added);
+# a run that stopped before it has neither.
+LOSS_HORIZON = 1000
+
 # Overrides that change only how long or how visibly a run trains (budgets, the stopping rule, logging), so they do
 # not split a Table 2 column (hydra.* never does); the table shows each group's budgets and stop reasons.
 RUN_CONTROL_KEYS = frozenset(
@@ -93,9 +98,19 @@ def derive(job: Job) -> None:
     else:
         job.derived["convergence_step"] = job.derived["loss_at_convergence"] = None
     job.derived["learning_steps"] = None if job.losses is None else len(job.losses)
+    job.derived["loss_auc"], job.derived["loss_t90"] = loss_summaries(job.losses)
     # Censored at the budget: a run that never completed a greedy loop counts its total steps (a lower bound).
     first = job.metrics.get("first_greedy_loop_learn_step")
     job.derived["learn_steps_to_loop_or_end"] = first if first is not None else job.metrics.get("total_training_steps")
+
+
+def loss_summaries(losses: np.ndarray | None) -> tuple[float | None, int | None]:
+    """A run's mean loss over learning steps 1..LOSS_HORIZON and its t90 there (None for a shorter curve)."""
+    from dqn_patrol.analysis.losscurve import t90
+
+    if losses is None or len(losses) < LOSS_HORIZON:
+        return None, None
+    return float(losses[:LOSS_HORIZON].mean()), t90(losses, horizon=LOSS_HORIZON)
 
 
 def ordered_groups(jobs: Sequence[Job]) -> list[str]:

@@ -12,15 +12,17 @@ from typing import Any
 
 import numpy as np
 
-from dqn_patrol.analysis.claims import TO_LOOP, claims, mean_loss_common_horizon
-from dqn_patrol.analysis.jobs import Job
+from dqn_patrol.analysis.claims import TO_LOOP, claims, loss_auc
+from dqn_patrol.analysis.jobs import LOSS_HORIZON, Job
 from dqn_patrol.analysis.paper import PAPER_HEADER, paper_cell
 from dqn_patrol.analysis.stats import bootstrap_mean, clopper_pearson, stratified_bootstrap_ci
 from dqn_patrol.analysis.sweep import relative
 from dqn_patrol.analysis.table import TABLE_METRICS, format_cell, summarise
 from dqn_patrol.convergence import DROP_FRAC, RTOL, TAIL_FRAC, WINDOW
 
-DERIVED_COLUMNS = ("convergence_step", "loss_at_convergence", "learning_steps", "learn_steps_to_loop_or_end")
+DERIVED_COLUMNS = (
+    "convergence_step", "loss_at_convergence", "learning_steps", "learn_steps_to_loop_or_end", "loss_auc", "loss_t90",
+)  # fmt: skip
 
 
 def runs_csv(jobs: Sequence[Job], sweep: Path) -> str:
@@ -45,6 +47,56 @@ def runs_csv(jobs: Sequence[Job], sweep: Path) -> str:
         row = [base[k] if k in base else j.value(k) for k in head]
         w.writerow(["" if x is None else x for x in row])
     return buf.getvalue()
+
+
+RUN_COLUMNS = ("job", "status", "group", "variant", "seed", "overrides", "max_env_steps", "note")
+
+
+def _typed(text: str) -> Any:
+    """A runs.csv cell back as the value written: "" None, True/False bools, then ints, floats, else text."""
+    if text == "":
+        return None
+    if text in ("True", "False"):
+        return text == "True"
+    for kind in (int, float):
+        try:
+            return kind(text)
+        except ValueError:
+            pass
+    return text
+
+
+def jobs_from_runs_csv(text: str, sweep: Path) -> list[Job]:
+    """The jobs of a ``runs.csv`` (as :func:`runs_csv` wrote it), each metric and derived value typed back: what
+    every number of table2.md is computed from, so the committed runs.csv rebuilds the committed table2.md."""
+    jobs = []
+    for row in csv.DictReader(io.StringIO(text)):
+        values = {k: _typed(v) for k, v in row.items() if k not in RUN_COLUMNS}
+        finished = row["status"] == "finished"
+        metrics = {k: v for k, v in values.items() if k not in DERIVED_COLUMNS} if finished else None
+        if metrics is not None:  # metrics.json held only the keys it wrote: a blank cell is another run's key
+            metrics = {k: v for k, v in metrics.items() if v is not None or k in NULLABLE_METRICS}
+        jobs.append(
+            Job(
+                path=sweep / row["job"],
+                overrides=row["overrides"].split(),
+                variant=row["variant"] or None,
+                seed=_typed(row["seed"]),
+                metrics=metrics,
+                reason=row["note"],
+                max_env_steps=_typed(row["max_env_steps"]),
+                group=row["group"],
+                derived={k: values.get(k) for k in DERIVED_COLUMNS} if finished else {},
+            )
+        )
+    return jobs
+
+
+# Metrics that a run writes as null (JSON) when undefined; a blank cell of any other metric means "not written".
+NULLABLE_METRICS = frozenset(
+    {"first_greedy_loop_learn_step", "first_greedy_loop_env_step", "first_greedy_loop_time_s",
+     "first_exploring_loop_learn_step", "mu_switch_step", "convergence_step", "loss_at_convergence"}
+)  # fmt: skip
 
 
 def _md_row(label: str, cells: Sequence[str]) -> str:
@@ -117,11 +169,14 @@ def _claims_section(jobs: Sequence[Job], resamples: int, seed: int) -> list[str]
         " its total-training-steps ratios (3100 / 5500, 1800 / 2600), tested here on learning steps to the first"
         " greedy loop, the task's own measure, with runs that never completed one censored at their end. The"
         " test column says how each interval was made (changeable μ and μ = 1e-6 share each seed's run up to the"
-        " switch: pairs). Verdict: supported when the interval excludes 1 on the claimed side; not supported when"
-        " it lies on the other side, or holds 1 but excludes the claimed value; inconclusive otherwise. Seeds for"
-        " 80% power: how many seeds per arm (pairs, for a paired claim) a test of the mean log ratio (of the"
-        " difference of rates, for completion) needs to find the measured effect 4 times in 5 at the 5% level,"
-        " from the measured spread (a power analysis; the effect is itself an estimate, so a planning figure).",
+        " switch: pairs). Times are compared by their geometric-mean ratio (the exp of the mean log ratio); where"
+        " censored runs enter it, the ratio is labelled the bound it is. Verdict: supported when the interval"
+        " excludes 1 on the claimed side; not supported when it lies on the other side, or holds 1 but excludes the"
+        " claimed value; inconclusive otherwise. Seeds for 80% power: how many seeds per arm (pairs, for a paired"
+        " claim) a test of the mean log ratio needs to find the paper's claimed ratio, the smallest effect of"
+        " interest, 4 times in 5 at the 5% level, from the measured spread; n/a where the paper gives no size. A"
+        " planning figure for a new run, fixed before it: adding seeds to this one after looking at it would bias"
+        " its verdict.",
         "",
         "| Claim | Paper | Ours: measured as | Ratio | 95% CI | n | Claimed value in CI | Test | Verdict | Seeds for"
         " 80% power |",
@@ -132,6 +187,7 @@ def _claims_section(jobs: Sequence[Job], resamples: int, seed: int) -> list[str]
     for c in found:
         inside = "" if c.claimed is None or c.ci is None else ("yes" if c.ci[0] <= c.claimed <= c.ci[1] else "no")
         ratio = f"{c.ratio:.3g}" if math.isfinite(c.ratio) else "n/a"
+        ratio += f" ({c.bound})" if c.bound else ""
         lines.append(
             f"| {c.label} | {c.paper} | {c.operationalisation} | {ratio} | {_fmt_ci(c.ci)} | {c.n} | {inside} | "
             f"{c.test} | {c.verdict} | {c.needed or 'n/a'} |"
@@ -143,25 +199,15 @@ def _claims_section(jobs: Sequence[Job], resamples: int, seed: int) -> list[str]
     n = max((int(c.n.split()[0]) for c in found if c.n.split()[0].isdigit()), default=0)
     short = [c for c in found if c.needed and c.needed > n]
     if not short:
-        lines += ["", f"**Seeds:** {n} a group, at least what each claim needs for 80% power at its measured effect."]
+        lines += ["", f"**Seeds:** {n} a group, at least what each claim needs for 80% power at its claimed effect."]
     for c in short:
-        tag, ci = c.label.split(" ", 1)[0], _fmt_ci(c.ci)
-        if (c.needed or 0) > PRACTICAL_SEEDS and c.ci is not None:  # the effect is too small to chase
-            bound = max(c.ci[1] - 1, 1 - c.ci[0])
-            lines += [
-                "",
-                f"**Seeds:** {tag}'s measured effect is too small for any practical seed count to decide its "
-                f"direction (about {c.needed} for 80% power, with {n} here). Its interval {ci} is the answer: the "
-                f"two arms differ by at most {bound:.0%} either way.",
-            ]
-        else:
-            lines += [
-                "",
-                f"**Seeds:** {tag} needs about {c.needed} seeds for 80% power at its measured effect and spread, "
-                f"with {n} here: `make table2 SEEDS={c.needed}` has an 80% chance to decide "
-                + ("its direction" if c.ci is not None and c.ci[0] <= 1 <= c.ci[1] else "it")
-                + " if the measured effect is the real one (a smaller one needs more).",
-            ]
+        tag = c.label.split(" ", 1)[0]
+        lines += [
+            "",
+            f"**Seeds:** {tag} would need about {c.needed} seeds a group for 80% power at the paper's claimed effect, "
+            f"with {n} here: a new run planned at that size before it starts (`make table2 SEEDS={c.needed}` into a "
+            "fresh sweep dir), not more seeds added to this one.",
+        ]
     return lines
 
 
@@ -169,15 +215,14 @@ def _measures_section(jobs: Sequence[Job], groups: Sequence[str], resamples: int
     """Each group on the measures the claims are tested on: completion with its exact interval, learning steps
     to the first greedy loop (Kaplan-Meier median, censored IQM) and the loss to a common horizon (AUC, t90)."""
     from dqn_patrol.analysis.censored import censored_iqm, km_median
-    from dqn_patrol.analysis.losscurve import t90
     from dqn_patrol.analysis.stats import iqm
 
-    common, horizon = mean_loss_common_horizon(jobs, list(groups))
+    common = loss_auc(jobs, list(groups))
     rows: dict[str, list[str]] = {
         "Greedy loop completed [exact 95% CI]": [],
         "Steps to first greedy loop: Kaplan-Meier median": [],
         "Steps to first greedy loop: IQM, censored at the end [95% CI]": [],
-        f"Loss AUC, learning steps 1..{horizon} [95% CI]": [],
+        f"Loss AUC, learning steps 1..{LOSS_HORIZON} [95% CI] (runs that reached it)": [],
         "Loss t90: median (runs where defined)": [],
     }
     keys = list(rows)
@@ -200,10 +245,11 @@ def _measures_section(jobs: Sequence[Job], groups: Sequence[str], resamples: int
             rows[keys[2]].append("—")
         aucs = common.get(g, [])
         mean, ci = bootstrap_mean(aucs, resamples=resamples, seed=seed)
-        rows[keys[3]].append(f"{mean:.3g} {_fmt_ci(ci)}" if aucs else "—")
-        t = [t90(j.losses, horizon=horizon) for j in runs if j.losses is not None]
-        defined = [v for v in t if v is not None]
-        rows[keys[4]].append(f"{np.median(defined):.0f} ({len(defined)}/{len(t)})" if defined else f"— (0/{len(t)})")
+        rows[keys[3]].append(f"{mean:.3g} {_fmt_ci(ci)} ({len(aucs)}/{len(runs)})" if aucs else f"— (0/{len(runs)})")
+        defined = [j.value("loss_t90") for j in runs if j.value("loss_t90") is not None]
+        rows[keys[4]].append(
+            f"{np.median(defined):.0f} ({len(defined)}/{len(aucs)})" if defined else f"— (0/{len(aucs)})"
+        )
     return [
         "## On the task's measures",
         "",
@@ -211,9 +257,10 @@ def _measures_section(jobs: Sequence[Job], groups: Sequence[str], resamples: int
         "exact (Clopper-Pearson) interval. Learning steps to the first greedy loop: a run that never completed one "
         "is right-censored at its end; the Kaplan-Meier median is the first step by which half the runs have "
         "completed one, and the IQM (Agarwal et al. 2021) counts censored runs at their end, a lower bound when "
-        "some fall inside its middle half (stratified-bootstrap interval). Loss: every run's curve cut to the "
-        "shortest one of all groups; AUC is its mean loss, t90 the step by which the smoothed loss has made 90% "
-        "of its drop and stays there (`dqn_patrol/analysis/losscurve.py`; undefined for a curve with no drop).",
+        "some fall inside its middle half (stratified-bootstrap interval). Loss: every run's curve over a fixed "
+        f"horizon, learning steps 1..{LOSS_HORIZON} (a run that stopped before it has no value); AUC is its mean "
+        "loss, t90 the step by which the smoothed loss has made 90% of its drop and stays there "
+        "(`dqn_patrol/analysis/losscurve.py`; undefined for a curve with no drop).",
         "",
         "| | " + " | ".join(groups) + " |",
         "|---|" + "---|" * len(groups),

@@ -79,6 +79,15 @@ def _binom_tail(k: int, n: int, p: float, upper: bool) -> float:
     return sum(math.comb(n, i) * p**i * (1 - p) ** (n - i) for i in ks)
 
 
+def binomial_p(k: int, n: int, p0: float, alternative: str) -> float:
+    """The exact one-sided binomial test of k successes in n trials against the rate p0: P(X <= k) for
+    ``alternative="less"`` (the rate is below p0), P(X >= k) for ``"greater"``; X ~ Binomial(n, p0). It rejects at
+    alpha exactly where the one-sided ``1 - alpha`` Clopper-Pearson bound clears p0."""
+    if alternative not in ("less", "greater") or n < 1 or not 0 <= k <= n or not 0 <= p0 <= 1:
+        raise ValueError(f"binomial_p({k}, {n}, {p0}, {alternative!r}): need 0 <= k <= n, n >= 1, p0 in [0, 1]")
+    return min(1.0, _binom_tail(k, n, p0, upper=alternative == "greater"))
+
+
 def clopper_pearson(k: int, n: int, level: float = 0.95) -> tuple[float, float]:
     """The exact binomial interval for k successes in n trials (by bisection on the binomial tails)."""
     alpha = 1 - level
@@ -376,14 +385,21 @@ def _z_sum(level: float, power: float) -> float:
 
 
 def seeds_for_power(
-    a: ArrayLike, b: ArrayLike, *, paired: bool, level: float = CI_LEVEL, power: float = POWER
+    a: ArrayLike,
+    b: ArrayLike,
+    *,
+    paired: bool,
+    ratio: float | None = None,
+    level: float = CI_LEVEL,
+    power: float = POWER,
 ) -> int | None:
-    """Seeds per arm (pairs, when ``paired``) that a test of the mean log ratio b / a needs to find the measured
-    effect with probability ``power`` at ``level``, from the measured spread (the normal approximation of a power
-    analysis, Cohen 1988): paired, n = ((z_a + z_b) s_d / |mean d|)^2 with d_i = log(b_i / a_i); unpaired,
-    n = 2 ((z_a + z_b) s / |mean log b - mean log a|)^2 with s the pooled standard deviation of the logs. A planning
-    figure: the effect and spread are themselves estimates. ``None`` when an arm has fewer than 2 values or a value
-    <= 0, or when there is no effect to find."""
+    """Seeds per arm (pairs, when ``paired``) that a test of the mean log ratio b / a needs to find an effect with
+    probability ``power`` at ``level``, from the measured spread (the normal approximation of a power analysis,
+    Cohen 1988): paired, n = ((z_a + z_b) s_d / |delta|)^2 with d_i = log(b_i / a_i); unpaired,
+    n = 2 ((z_a + z_b) s / |delta|)^2 with s the pooled standard deviation of the logs. The effect delta is
+    log(``ratio``), the smallest effect of interest, when given (planning for the measured effect instead chases
+    noise); else the measured one. ``None`` when an arm has fewer than 2 values or a value <= 0, or when there is
+    no effect to find."""
     x, y = np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64)
     if min(x.size, y.size) < 2 or np.any(x <= 0) or np.any(y <= 0) or (paired and x.shape != y.shape):
         return None
@@ -395,22 +411,11 @@ def seeds_for_power(
         effect = float(ly.mean() - lx.mean())
         spread = math.sqrt(((lx.size - 1) * lx.var(ddof=1) + (ly.size - 1) * ly.var(ddof=1)) / (lx.size + ly.size - 2))
         arms = 2
+    if ratio is not None:
+        effect = math.log(ratio)
     if effect == 0:
         return None
     return max(2, math.ceil(arms * (_z_sum(level, power) * spread / abs(effect)) ** 2))
-
-
-def seeds_for_power_proportions(
-    k1: int, n1: int, k2: int, n2: int, *, level: float = CI_LEVEL, power: float = POWER
-) -> int | None:
-    """Seeds per arm to find the measured difference of two rates with ``power`` at ``level`` (the normal
-    approximation: n = (z_a + z_b)^2 (p1 q1 + p2 q2) / (p1 - p2)^2); ``None`` when the rates are equal."""
-    if not n1 or not n2:
-        return None
-    p1, p2 = k1 / n1, k2 / n2
-    if p1 == p2:
-        return None
-    return max(2, math.ceil(_z_sum(level, power) ** 2 * (p1 * (1 - p1) + p2 * (1 - p2)) / (p1 - p2) ** 2))
 
 
 def seeds_for_noninferiority(
