@@ -4,11 +4,21 @@ from __future__ import annotations
 
 import json
 import math
+from pathlib import Path
 
 import pytest
 import yaml
 
-from dqn_patrol.analysis.extensions import Run, censored_quantile, clopper_pearson, main, median_ratio
+from dqn_patrol.analysis.extensions import (
+    Run,
+    censored_quantile,
+    clopper_pearson,
+    load_runs,
+    main,
+    median_ratio,
+    read_runs,
+    summarise,
+)
 
 
 @pytest.mark.parametrize(
@@ -59,6 +69,10 @@ def test_a_sweep_is_read_back_into_the_table(tmp_path):
     rows = (tmp_path / "out" / "extensions.csv").read_text().splitlines()
     assert rows[0].startswith("algo,n_seeds") and len(rows) == 3
     assert (tmp_path / "out" / "completion.png").stat().st_size > 1000
+    # the per-run file gives back the runs, and so the table
+    runs, _ = load_runs(sweep)
+    assert read_runs(tmp_path / "out" / "runs.csv") == runs
+    assert summarise(read_runs(tmp_path / "out" / "runs.csv")) == summarise(runs)
 
 
 def test_each_ablation_is_compared_with_rainbow_and_judged_by_its_interval():
@@ -98,3 +112,11 @@ def test_holm_multiplies_by_the_hypotheses_left_and_stays_monotone():
 
     assert holm([0.01, 0.04, 0.03]) == pytest.approx([0.03, 0.06, 0.06])
     assert holm([0.5, 0.9]) == [1.0, 1.0]
+
+
+def test_the_committed_table_is_rebuilt_from_the_committed_per_run_file(tmp_path):
+    from dqn_patrol.analysis.extensions import write_csv
+
+    committed = Path(__file__).resolve().parent.parent / "experiments" / "extensions"
+    write_csv(summarise(read_runs(committed / "runs.csv")), tmp_path / "extensions.csv")
+    assert (tmp_path / "extensions.csv").read_text() == (committed / "extensions.csv").read_text()

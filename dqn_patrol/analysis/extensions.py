@@ -17,6 +17,7 @@ import math
 import sys
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import yaml
@@ -67,6 +68,32 @@ def load_runs(sweep: Path) -> tuple[list[Run], list[str]]:
                 )
             )
     return runs, failed
+
+
+RUN_FIELDS = ("algo", "seed", "completed", "steps_to_loop", "learn_steps", "final_loss", "seconds_per_step")
+
+
+def write_runs(runs: list[Run], path: Path) -> None:
+    """``runs.csv``: one row per run, every value the table is computed from (the committed per-run data)."""
+    with path.open("w", newline="") as fh:
+        writer = csv.writer(fh, lineterminator="\n")
+        writer.writerow(RUN_FIELDS)
+        for r in runs:
+            writer.writerow(["" if getattr(r, k) is None else getattr(r, k) for k in RUN_FIELDS])
+
+
+def read_runs(path: Path) -> list[Run]:
+    """``runs.csv`` back as the runs it was written from."""
+
+    def num(text: str, kind: type) -> Any:
+        return None if text == "" else kind(text)
+
+    with path.open(newline="") as fh:
+        return [
+            Run(row["algo"], int(row["seed"]), row["completed"] == "True", num(row["steps_to_loop"], int),
+                int(row["learn_steps"]), num(row["final_loss"], float), num(row["seconds_per_step"], float))
+            for row in csv.DictReader(fh)
+        ]  # fmt: skip
 
 
 def censored_quantile(runs: list[Run], q: float) -> float | None:
@@ -294,8 +321,11 @@ def main(argv: list[str] | None = None) -> None:
     rows = summarise(runs)
     write_markdown(rows, failed, args.out / "extensions.md", "make extensions")
     write_csv(rows, args.out / "extensions.csv")
+    write_runs(runs, args.out / "runs.csv")
     plot(runs, args.out / "completion.png")
-    print(f"wrote {args.out}/extensions.md, extensions.csv, completion.png ({len(runs)} runs)", file=sys.stderr)
+    print(
+        f"wrote {args.out}/extensions.md, extensions.csv, runs.csv, completion.png ({len(runs)} runs)", file=sys.stderr
+    )
 
 
 if __name__ == "__main__":
