@@ -329,3 +329,8 @@ def test_a_failed_job_of_a_slurm_sweep_is_listed_with_its_slurm_state(fake_sweep
     aggregate(fake_sweep, out, resamples=200)
     row = next(line for line in (out / "table2.md").read_text().splitlines() if "variants/mu1e6/seed0/6" in line)
     assert row.endswith("; Slurm: CANCELLED (job 65_1) |"), row
+
+
+def test_the_committed_table2_is_rebuilt_from_its_committed_per_run_file():
+    committed = ROOT / "experiments" / "table2"
+    assert rebuild(committed) == (committed / "table2.md").read_text()
