@@ -188,13 +188,37 @@ def choose_budgets(
                 f"seeds {PILOT_SEED} and {PILOT_SEED + 1} trained to {budget:,} only: their losses equal the long "
                 "run's up to there, bit for bit, and their final greedy patrols its patrols there"
             )
-        else:
-            raise SystemExit(
-                f"error: gamma {gamma}: a run stopped at {budget} differs from the long pilot run there; the design's "
-                "fallback (one pilot run per budget) is needed"
+        else:  # the design's fallback: one pilot run per candidate budget, read at its own end
+            done, budget, reached = fallback(sweep, gamma, pilot_seeds, budgets, eval_period, needed, workers)
+            check = (
+                "a run stopped at a budget differed from the long run there, so the design's fallback: one pilot "
+                "run per candidate budget, its final greedy patrols counted"
             )
         out.append(Pilot(gamma, done, budget, reached, check))
     return out
+
+
+def fallback(
+    sweep: Path, gamma: float, seeds: int, budgets: tuple[int, ...], eval_period: int, needed: int, workers: int
+) -> tuple[dict[int, int], int, bool]:
+    """The pilot rule on one run per candidate budget: completions of the final greedy patrols, the budget chosen
+    and whether some candidate had ``needed`` of them (the longest candidate is the long run itself)."""
+    jobs = {
+        b: Job(f"pilot_gamma{gamma:g}_b{b}", overrides("dqn", 0.0, gamma, b, eval_period), PILOT_SEED, seeds)
+        for b in budgets[:-1]
+    }
+    train_all(list(jobs.values()), sweep, workers)
+    done = {
+        b: sum(
+            bool(json.loads((d / "metrics.json").read_text())["greedy_loop_completed"])
+            for d in seed_dirs(sweep / job.name, PILOT_SEED, seeds)
+        )
+        for b, job in jobs.items()
+    }
+    long_run = sweep / pilot_job(gamma, seeds, budgets, eval_period).name
+    done[budgets[-1]] = pilot_completions(long_run, seeds, budgets[-1:])[budgets[-1]]
+    ok = [b for b in budgets if done[b] >= needed]
+    return done, ok[0] if ok else budgets[-1], bool(ok)
 
 
 # ------------------------------------------------------------------------------------------------- the cells
@@ -231,36 +255,41 @@ def main(argv: list[str] | None = None) -> None:
     if any(b % args.eval_period for b in budgets):
         print(f"error: --eval-period {args.eval_period} must divide every budget of {budgets}", file=sys.stderr)
         sys.exit(2)
-    full = (args.seeds, args.pilot_seeds, budgets, args.eval_period) == (SEEDS, PILOT_SEEDS, BUDGETS, EVAL_PERIOD)
-    sweep = args.sweep or SWEEP / f"seeds{args.seeds}"
-    out = args.out or (OUT if full else sweep / "report")
     needed = args.pilot_needed
     if needed is None:
         needed = PILOT_NEEDED if args.pilot_seeds == PILOT_SEEDS else int(np.ceil(0.9 * args.pilot_seeds))
-    full = full and needed == PILOT_NEEDED
+    design = (args.seeds, args.pilot_seeds, needed, budgets, args.eval_period)
+    full = design == (SEEDS, PILOT_SEEDS, PILOT_NEEDED, BUDGETS, EVAL_PERIOD)
+    # Only the pre-registered study writes experiments/mechanism/; any other setting gets a sweep of its own.
+    name = "-".join(map(str, budgets))
+    smaller = f"seeds{args.seeds}_pilot{args.pilot_seeds}-{needed}_budgets{name}_eval{args.eval_period}"
+    sweep = args.sweep or SWEEP / (f"seeds{SEEDS}" if full else smaller)
+    out = args.out or (OUT if full else sweep / "report")
     t0 = time.perf_counter()
     fresh = not all(
         (d / "metrics.json").is_file()
         for j in [pilot_job(g, args.pilot_seeds, budgets, args.eval_period) for g in GAMMAS]
         for d in seed_dirs(sweep / j.name, j.first_seed, j.seeds)
     )
-    pilots = choose_budgets(sweep, args.pilot_seeds, budgets, args.eval_period, needed, args.jobs)
-    for p in pilots:
-        print(f"pilot gamma {p.gamma}: completions {p.completed} -> budget {p.budget}", file=sys.stderr, flush=True)
-    jobs = cell_jobs({p.gamma: p.budget for p in pilots}, args.seeds, args.eval_period)
-    fresh = fresh or not all(
-        (d / "metrics.json").is_file() for j in jobs for d in seed_dirs(sweep / j.name, j.first_seed, j.seeds)
-    )
-    train_all(jobs, sweep, args.jobs)
-    walls = sweep / "wall.json"  # the seconds of each invocation that trained: an interrupted study's add up
-    runs = json.loads(walls.read_text()) if walls.is_file() else []
-    if fresh:
-        walls.write_text(json.dumps([*runs, round(time.perf_counter() - t0, 1)]))
+    try:
+        pilots = choose_budgets(sweep, args.pilot_seeds, budgets, args.eval_period, needed, args.jobs)
+        for p in pilots:
+            print(f"pilot gamma {p.gamma}: completions {p.completed} -> budget {p.budget}", file=sys.stderr, flush=True)
+        jobs = cell_jobs({p.gamma: p.budget for p in pilots}, args.seeds, args.eval_period)
+        fresh = fresh or not all(
+            (d / "metrics.json").is_file() for j in jobs for d in seed_dirs(sweep / j.name, j.first_seed, j.seeds)
+        )
+        train_all(jobs, sweep, args.jobs)
+    finally:  # the seconds of each invocation that trained, an interrupted one's too: a restarted study's add up
+        if fresh:
+            walls = sweep / "wall.json"
+            runs = json.loads(walls.read_text()) if walls.is_file() else []
+            walls.write_text(json.dumps([*runs, round(time.perf_counter() - t0, 1)]))
     if args.train_only:
         return
     from experiments.mechanism_report import report
 
-    report(pilots, jobs, sweep, out, needed)
+    report(pilots, jobs, sweep, out, needed, args.jobs)
 
 
 if __name__ == "__main__":

@@ -222,7 +222,7 @@ def pairwise(rows: list[dict[str, Any]], better: str, worse: str) -> list[dict[s
                         "tost_p": max(eq.p_low, eq.p_high), "equivalent": eq.equivalent})  # fmt: skip
     adj, adj_opp = holm([x["p"] for x in out]), holm([x["p_opp"] for x in out])
     for x, a, b in zip(out, adj, adj_opp, strict=True):
-        x |= {"p_adj": a, "verdict": verdict(a, b, bool(x["equivalent"]) and a >= ALPHA)}
+        x |= {"p_adj": a, "p_opp_adj": b, "verdict": verdict(a, b, bool(x["equivalent"]) and a >= ALPHA)}
     return out
 
 
@@ -232,9 +232,9 @@ def failures(rows: list[dict[str, Any]], algo: str) -> list[dict[str, Any]]:
 
 
 def p4(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
-    """P4: among failing runs at r < 1, the loiter action's Q - Q* exceeds the go action's (Wilcoxon signed-rank,
-    the exact two-sided p halved in the predicted direction; Holm over the algos)."""
-    from dqn_patrol.analysis.stats import holm, wilcoxon_signed_rank
+    """P4: among failing runs at r < 1, the loiter action's Q - Q* exceeds the go action's (the exact one-sided
+    Wilcoxon signed-rank test: the two-sided p halved when the ranks lean the predicted way; Holm over the algos)."""
+    from dqn_patrol.analysis.stats import holm, wilcoxon_greater
 
     out: list[dict[str, Any]] = []
     for algo in ALGOS:
@@ -245,10 +245,8 @@ def p4(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
             out.append({"algo": algo, "n": 0, "median_go": None, "median_loiter": None, "median_diff": None,
                         "p": 1.0, "p_opp": 1.0})  # fmt: skip
             continue
-        _, p2 = wilcoxon_signed_rank(loiter, go)
+        p, p_opp = wilcoxon_greater(loiter, go)
         d = loiter - go
-        up = float(np.median(d)) > 0 or (float(np.median(d)) == 0 and (d > 0).sum() >= (d < 0).sum())
-        p, p_opp = (p2 / 2, 1 - p2 / 2) if up else (1 - p2 / 2, p2 / 2)
         out.append({"algo": algo, "n": len(fail), "median_go": float(np.median(go)),
                     "median_loiter": float(np.median(loiter)), "median_diff": float(np.median(d)),
                     "share_above": float((d > 0).mean()), "p": p, "p_opp": p_opp})  # fmt: skip
@@ -308,12 +306,19 @@ def _pct(k: int, n: int) -> str:
 
 
 def _first_loop(runs: list[dict[str, Any]]) -> str:
-    """The Kaplan-Meier median of env steps to the first greedy loop, censored at the budget."""
-    from dqn_patrol.analysis.censored import km_median
+    """Env steps to the first greedy loop, censored at the budget: the Kaplan-Meier median, and the IQM with its
+    stratified-bootstrap 95% interval, a lower bound where censored runs sit in its middle half."""
+    from dqn_patrol.analysis.censored import censored_iqm, km_median
+    from dqn_patrol.analysis.stats import iqm, stratified_bootstrap_ci
 
-    times = [x["first_loop_env_step"] if x["first_loop_env_step"] is not None else x["budget"] for x in runs]
-    median = km_median(times, [x["first_loop_env_step"] is not None for x in runs])
-    return f"> {runs[0]['budget']:,} (lower bound)" if median is None else f"{median:,.0f}"
+    times = np.array([x["first_loop_env_step"] if x["first_loop_env_step"] is not None else x["budget"] for x in runs])
+    observed = np.array([x["first_loop_env_step"] is not None for x in runs])
+    median = km_median(times, observed)
+    km = f"> {runs[0]['budget']:,} (lower bound)" if median is None else f"{median:,.0f}"
+    value, ci = stratified_bootstrap_ci([times.astype(float)], iqm)
+    span = f" [{ci[0]:,.0f}, {ci[1]:,.0f}]" if ci else ""
+    bound = " (lower bound)" if censored_iqm(times, observed).lower_bound else ""
+    return f"{km} | {value:,.0f}{span}{bound}"
 
 
 def _median(values: list[float]) -> str:
@@ -322,9 +327,9 @@ def _median(values: list[float]) -> str:
 
 def cell_table(rows: list[dict[str, Any]], gamma: float) -> list[str]:
     lines = [
-        "| algo | r | mu | final completion [95% CI] | best periodic patrol completed | KM median env steps to "
-        "first loop | failures: cycles on bonus cells | median Q - Q*, go / loiter (all runs) |",
-        "|---|---|---|---|---|---|---|---|",
+        "| algo | r | mu | final completion [95% CI] | best periodic patrol completed | env steps to first loop: "
+        "KM median | IQM [95% CI] | failures: cycles on bonus cells | median Q - Q*, go / loiter (all runs) |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     for algo in ALGOS:
         for r in RATIOS:
@@ -373,7 +378,9 @@ def commit_of(path: Path) -> str:
     return out or DESIGN_COMMIT
 
 
-def report_lines(rows: list[dict[str, Any]], pilots: list[dict[str, Any]], wall: list[float], seeds: int) -> list[str]:
+def report_lines(
+    rows: list[dict[str, Any]], pilots: list[dict[str, Any]], wall: dict[str, Any], seeds: int
+) -> list[str]:
     design = Path(__file__).resolve().parent / "mechanism" / "design.md"
     changed = commit_of(design)
     registered = f"`{DESIGN_COMMIT}`" + (
@@ -388,9 +395,9 @@ def report_lines(rows: list[dict[str, Any]], pilots: list[dict[str, Any]], wall:
         "a greedy patrol every 2,000 env steps. The exact optimum stops reaching targets at r = 1 (mu* = 1 - gamma "
         "on every segment): below it, every loiter is a learning failure.",
         "",
-        f"Training took {sum(wall) / 60:.0f} min on this machine's 2 CPUs, two jobs at a time (the sum over "
-        f"{len(wall)} invocation{'s' if len(wall) != 1 else ''} of `python -m experiments.mechanism`; the issue's "
-        "target for a study was 20 min).",
+        f"Training took {sum(wall['train_s']) / 60:.0f} min on this machine's 2 CPUs, {wall['jobs']} jobs at a time "
+        f"(the sum over {len(wall['train_s'])} invocation{'s' if len(wall['train_s']) != 1 else ''} of "
+        "`python -m experiments.mechanism` that trained).",
         "",
         "## Budget (the pilot)",
         "",
@@ -436,13 +443,14 @@ def report_lines(rows: list[dict[str, Any]], pilots: list[dict[str, Any]], wall:
             "",
             f"**{name}: {better} completes more often than {worse}.**",
             "",
-            f"| gamma | r | {better} | {worse} | p (Fisher, one-sided) | Holm p | TOST p (margin 0.25) | verdict |",
-            "|---|---|---|---|---|---|---|---|",
+            f"| gamma | r | {better} | {worse} | p (Fisher, one-sided) | Holm p | opposite side's Holm p | TOST p "
+            "(margin 0.25) | verdict |",
+            "|---|---|---|---|---|---|---|---|---|",
         ]
         for x in pairwise(rows, better, worse):
             lines.append(
                 f"| {x['gamma']:g} | {x['r']:g} | {x['kb']}/{x['nb']} | {x['kw']}/{x['nw']} | {_p(x['p'])} | "
-                f"{_p(x['p_adj'])} | {_p(x['tost_p'])} | {x['verdict']} |"
+                f"{_p(x['p_adj'])} | {_p(x['p_opp_adj'])} | {_p(x['tost_p'])} | {x['verdict']} |"
             )
     lines += [
         "",
@@ -504,7 +512,7 @@ def report_lines(rows: list[dict[str, Any]], pilots: list[dict[str, Any]], wall:
     return lines
 
 
-def report(pilots: list[Pilot], jobs: list[Job], sweep: Path, out: Path, needed: int) -> None:
+def report(pilots: list[Pilot], jobs: list[Job], sweep: Path, out: Path, needed: int, workers: int) -> None:
     """Measure every run, write runs.csv, pilot.json, boundary.png and mechanism.md to ``out``."""
     out.mkdir(parents=True, exist_ok=True)
     rows = measure_all(jobs, sweep)
@@ -512,7 +520,9 @@ def report(pilots: list[Pilot], jobs: list[Job], sweep: Path, out: Path, needed:
     pilot = [{"gamma": p.gamma, "completed": {str(b): k for b, k in p.completed.items()}, "budget": p.budget,
               "reached": p.reached, "check": p.check, "needed": needed} for p in pilots]  # fmt: skip
     (out / "pilot.json").write_text(json.dumps(pilot, indent=1) + "\n")
-    (out / "wall.json").write_text((sweep / "wall.json").read_text())
+    walls = sweep / "wall.json"
+    seconds = json.loads(walls.read_text()) if walls.is_file() else []  # none: every run was there before
+    (out / "wall.json").write_text(json.dumps({"train_s": seconds, "jobs": workers}) + "\n")
     render(out, jobs[0].seeds)
 
 

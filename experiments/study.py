@@ -55,14 +55,17 @@ MARGIN = 0.25  # TOST's equivalence margin on a completion difference, for every
 # Every p value the report prints, in order: (what it tests, p). The report ends with all of them Holm-adjusted as
 # one family, the study's 72 cells being one study (Holm 1979).
 Tests = list[tuple[str, float]]
+TOST = "equivalence (TOST): "  # the label that puts a test in the equivalence family
 
 
-def equivalence(k1: int, n1: int, k2: int, n2: int) -> str:
-    """TOST on a completion difference at MARGIN: the words a "no difference" needs (or says it lacks)."""
+def equivalence(k1: int, n1: int, k2: int, n2: int, what: str, tests: Tests) -> str:
+    """TOST on a completion difference at MARGIN: the words a "no difference" needs (or says it lacks); its p joins
+    the study's equivalence family (``what`` names it)."""
     from dqn_patrol.analysis.stats import tost_proportions
 
     eq = tost_proportions(k1, n1, k2, n2, MARGIN)
     p = max(eq.p_low, eq.p_high)
+    tests.append((f"{TOST}{what}", p))
     verdict = "equivalent" if eq.equivalent else "not shown equivalent"
     return f"{verdict} within +-{MARGIN:g} (TOST p = {p:.2g}, 90% CI [{eq.interval[0]:+.2f}, {eq.interval[1]:+.2f}])"
 
@@ -325,10 +328,11 @@ def part_f(rows: list[dict[str, Any]], tests: Tests) -> list[str]:
         held = all(r["completed"] == 0 for r in above) and all(r["completed"] > 0 for r in below)
         p = fisher_exact(kb, nb, ka, na)
         tests.append(("F: completion below the refined threshold against above it", p))
+        eq = equivalence(kb, nb, ka, na, "F, below against above", tests)
         lines += [
             "",
             f"- Below: {kb}/{nb} runs completed {_pct(*clopper_pearson(kb, nb))}; above: {ka}/{na} "
-            f"{_pct(*clopper_pearson(ka, na))} (Fisher's exact test p = {p:.2g}; {equivalence(kb, nb, ka, na)}). "
+            f"{_pct(*clopper_pearson(ka, na))} (Fisher's exact test p = {p:.2g}; {eq}). "
             + ("Every cell went as predicted." if held else "Not every cell went as predicted: see the table."),
         ]
     bands: dict[str, list[int]] = {}
@@ -530,9 +534,10 @@ def part_c(
     for r in (r for r in rows if r["part"] == "C"):
         p = fisher_exact(r["completed"], r["n_seeds"], k0, n0)
         tests.append((f"C: completion, mu = {r['mu']:g} shaping: {r['shaping']} against mu = 0", p))
+        eq = equivalence(r["completed"], r["n_seeds"], k0, n0, f"C, {r['shaping']} at mu = {r['mu']:g}", tests)
         lines.append(
             f"- mu = {r['mu']:g}, shaping: {r['shaping']}, against mu = 0: {r['completed']}/{r['n_seeds']} and "
-            f"{k0}/{n0}, Fisher's exact test p = {p:.2g}; {equivalence(r['completed'], r['n_seeds'], k0, n0)}."
+            f"{k0}/{n0}, Fisher's exact test p = {p:.2g}; {eq}."
         )
     lines.append("")
     base = steps_to_loop(runs[ref[0.0]["cell"]], budget)[0]
@@ -575,7 +580,7 @@ def part_d(rows: list[dict[str, Any]], runs: dict[str, list[dict[str, Any]]], bu
         below, above, p = sign_test(t["mu1e6"], t["changeable"])
         tests.append(("D: A/A control, learning steps to the first loop, changeable against mu1e6 (sign test)", p))
         aa_eq = equivalence(aa["changeable"]["completed"], aa["changeable"]["n_seeds"], aa["mu1e6"]["completed"],
-                            aa["mu1e6"]["n_seeds"])  # fmt: skip
+                            aa["mu1e6"]["n_seeds"], "D, A/A completion", tests)  # fmt: skip
         lines += [
             f"| mu1e6 (the A/A control's first arm) | {_row(aa['mu1e6'])} |",
             f"| changeable (1e-6, then 0 from step 500) | {_row(aa['changeable'])} |",
@@ -729,22 +734,26 @@ def render(seeds: int, out: Path, todo: list[Cell], env_steps: int) -> None:
 
 
 def multiplicity(tests: Tests) -> list[str]:
-    """Every p value above, Holm-adjusted as one family: a finding of the study is one that survives this."""
+    """Every p value above in two families, each Holm-adjusted (Holm 1979): the difference tests, and the
+    equivalence tests. A finding of the study is one that survives this."""
     from dqn_patrol.analysis.stats import holm
 
     if not tests:
         return []
     lines = [
-        "## Every test of the study, Holm-adjusted together",
+        "## Every test of the study, Holm-adjusted by family",
         "",
-        f"The {len(tests)} p values printed above, as one family (Holm 1979); a difference is claimed only where the "
-        f'adjusted p is below 0.05, and a "no difference" only where TOST shows equivalence within +-{MARGIN:g}.',
+        f"The {len(tests)} p values printed above in two families, each adjusted as one (Holm 1979): a difference is "
+        'claimed only where its adjusted p is below 0.05, and a "no difference" only where the equivalence test\'s '
+        f"adjusted p (TOST within +-{MARGIN:g}) is.",
         "",
-        "| test | p | Holm-adjusted p |",
+        "| test | p | Holm-adjusted p (within its family) |",
         "|---|---|---|",
     ]
-    for (what, p), adj in zip(tests, holm([p for _, p in tests]), strict=True):
-        lines.append(f"| {what} | {p:.2g} | {adj:.2g} |")
+    for family in (lambda w: not w.startswith(TOST), lambda w: w.startswith(TOST)):
+        chosen = [(what, p) for what, p in tests if family(what)]
+        for (what, p), adj in zip(chosen, holm([p for _, p in chosen]), strict=True):
+            lines.append(f"| {what} | {p:.2g} | {adj:.2g} |")
     return [*lines, ""]
 
 

@@ -133,7 +133,7 @@ def test_the_runner_end_to_end_on_a_tiny_budget_then_reads_instead_of_training(t
     first = (report / "mechanism.md").read_text()
     M.main(args)  # every run finished: read, not trained again; the same report, its training time not counted again
     assert (report / "mechanism.md").read_text() == first
-    assert len(json.loads((report / "wall.json").read_text())) == 1
+    assert len(json.loads((report / "wall.json").read_text())["train_s"]) == 1
 
 
 def test_the_committed_report_is_rebuilt_from_its_committed_per_run_files(tmp_path):

@@ -214,6 +214,21 @@ def test_wilcoxon_signed_rank_exact():
     assert wilcoxon_signed_rank([1, 2], [1, 2]) == (0.0, 1.0)
 
 
+def test_wilcoxon_one_sided_tails_follow_the_ranks_not_the_median():
+    from dqn_patrol.analysis.stats import wilcoxon_greater
+
+    # n = 5, W+ = 10: P(W+ >= 10) = 10/32; P(W+ <= 10) = 1 - P(W+ >= 11) = 1 - 7/32 (the complements of sum <= 4)
+    greater, less = wilcoxon_greater([1, 2, 3, 4, -5], [0] * 5)
+    assert greater == pytest.approx(10 / 32) and less == pytest.approx(1 - 7 / 32)
+    # a positive median with the larger ranks negative: the ranks lean negative, so "greater" does not reject
+    d = np.r_[np.full(6, 0.01), np.full(4, -1.0)]
+    assert np.median(d) > 0
+    greater, less = wilcoxon_greater(d, np.zeros(10))
+    assert less < greater and greater > 0.5
+    _, p2 = wilcoxon_signed_rank(d, np.zeros(10))
+    assert less == pytest.approx(p2 / 2)  # the two-sided p halved, on the side the ranks lean
+
+
 def test_fisher_exact():
     # tea tasting, 3/4 vs 1/4: tables x = 0..4 have weights C(4,x) C(4,4-x) = 1 16 36 16 1 of C(8,4) = 70;
     # observed x = 3 (16): p = (1 + 16 + 16 + 1) / 70

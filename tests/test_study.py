@@ -60,7 +60,7 @@ def test_a_smoke_study_reports_its_cells_and_a_rerun_trains_nothing(tmp_path):
     # the report from its per-run file alone: one row per run, and the same study.md
     runs = list(csv.DictReader((out / "runs.csv").open()))
     assert len(runs) == 2 * 26 and {"cell", "seed", "first_greedy_loop_learn_step", "loss_auc"} <= set(runs[0])
-    assert "## Every test of the study, Holm-adjusted together" in md and "TOST p = " in md
+    assert "## Every test of the study, Holm-adjusted by family" in md and "TOST p = " in md
     alone = tmp_path / "alone"
     alone.mkdir()
     for name in ("runs.csv", "wall.json"):

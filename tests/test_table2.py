@@ -5,6 +5,7 @@ from __future__ import annotations
 import csv
 import json
 import math
+import shutil
 import subprocess
 from pathlib import Path
 
@@ -195,7 +196,8 @@ def test_aggregation_of_a_fake_sweep(fake_sweep: Path, tmp_path: Path):
     # claim (d): final loss mu05 / dqn = 0.05 / 0.01 = 5, and every resample agrees: supported.
     claim_d = next(line for line in md.splitlines() if line.startswith("| (d) "))
     # no spread: every resample agrees, but 2 seeds get no verdict
-    assert " | 5 | [4, 6] | " in claim_d and claim_d.endswith("| too few seeds for a verdict (n = 2 < 5) | 2 |")
+    # no claimed size for (d): no power figure (planning for the measured effect would chase noise)
+    assert " | 5 | [4, 6] | " in claim_d and claim_d.endswith("| too few seeds for a verdict (n = 2 < 5) | n/a |")
     # every number of table2.md comes from runs.csv (and report.json's sweep, bootstrap and route): rebuilt equal
     assert rebuild(out) == md
     assert json.loads((out / "report.json").read_text())["resamples"] == 2000
@@ -209,6 +211,29 @@ def test_check_rebuilds_a_table_and_refuses_one_its_runs_do_not_give(fake_sweep:
     (out / "table2.md").write_text(md.replace("| 2/3 [", "| 3/3 [", 1))
     res = cli("dqn_patrol.table2", "--check", str(out))
     assert res.returncode == 1 and res.stderr.count("\n") == 1 and "differs" in res.stderr
+
+
+def test_a_bound_keeps_only_the_verdicts_it_allows():
+    from dqn_patrol.analysis.claims import LOWER, NEITHER, UPPER
+
+    # a "<" claim (num faster) at claimed 0.5
+    assert verdict((0.6, 0.8), 0.5, "<") == "supported"
+    assert verdict((0.6, 0.8), 0.5, "<", UPPER) == "supported"  # the truth is lower still
+    assert verdict((0.6, 0.8), 0.5, "<", LOWER) == "not supported"  # it may be higher, but not below 0.6
+    assert verdict((1.2, 1.5), 0.5, "<", LOWER) == "not supported (opposite direction)"
+    assert verdict((1.2, 1.5), 0.5, "<", UPPER).startswith("inconclusive")  # the truth may be below 1
+    assert verdict((1.2, 1.5), 0.5, "<", NEITHER).startswith("inconclusive")
+
+
+def test_gehan_s_permutation_test_finds_the_arm_that_completes_sooner():
+    from dqn_patrol.analysis.censored import gehan_test
+
+    fast = np.array([[t, 1.0] for t in (100, 120, 150, 170, 200, 220)])
+    slow = np.array([[t, 1.0] for t in (400, 500)] + [[1000, 0.0]] * 4)  # four never completed by the budget
+    sooner, later = gehan_test(fast, slow, resamples=2000)
+    assert sooner < 0.01 and later > 0.99
+    same = gehan_test(fast, fast, resamples=2000)
+    assert min(same) > 0.4  # no difference: neither side rejects
 
 
 def test_cli_exits_1_with_one_line_when_no_job_finished(tmp_path: Path):
@@ -329,6 +354,10 @@ def test_a_failed_job_of_a_slurm_sweep_is_listed_with_its_slurm_state(fake_sweep
     aggregate(fake_sweep, out, resamples=200)
     row = next(line for line in (out / "table2.md").read_text().splitlines() if "variants/mu1e6/seed0/6" in line)
     assert row.endswith("; Slurm: CANCELLED (job 65_1) |"), row
+    # the Slurm states travel in report.json: the table rebuilds without the sweep dir
+    md = (out / "table2.md").read_text()
+    shutil.rmtree(fake_sweep)
+    assert rebuild(out) == md
 
 
 def test_the_committed_table2_is_rebuilt_from_its_committed_per_run_file():

@@ -9,10 +9,10 @@ from pathlib import Path
 
 from dqn_patrol.analysis.figures import plot_loss_curves, plot_metrics
 from dqn_patrol.analysis.jobs import Job, ordered_groups
-from dqn_patrol.analysis.report import jobs_from_runs_csv, runs_csv, table2_markdown
+from dqn_patrol.analysis.report import jobs_from_runs_csv, runs_csv, slurm_states, table2_markdown
 from dqn_patrol.analysis.route import draw_route
 from dqn_patrol.analysis.stats import RESAMPLES
-from dqn_patrol.analysis.sweep import METRICS_FILE, load_sweep
+from dqn_patrol.analysis.sweep import METRICS_FILE, load_sweep, relative
 
 
 def atomic_bytes(path: Path, data: bytes) -> None:
@@ -43,10 +43,15 @@ def aggregate(sweep: Path, out: Path, resamples: int = RESAMPLES, seed: int = 0)
     route = draw_route(jobs, out / "route.png", sweep)
     if route.startswith("not drawn"):
         (out / "route.png").unlink(missing_ok=True)  # never leave an older sweep's route beside this table
-    # What table2.md says that is not a run's number: the sweep it read, the bootstrap's settings, the route drawn.
-    inputs = {"sweep": str(sweep), "resamples": resamples, "seed": seed, "route": route}
+    # What table2.md says that is not a run's number: the sweep it read, the bootstrap's settings, the route drawn
+    # and the jobs' Slurm states.
+    slurm = slurm_states(sweep)
+    inputs = {
+        "sweep": str(sweep), "resamples": resamples, "seed": seed, "route": route,
+        "slurm": {relative(d, sweep): state for d, state in slurm.items()},
+    }  # fmt: skip
     atomic_bytes(out / REPORT_INPUTS, (json.dumps(inputs, indent=1) + "\n").encode())
-    atomic_bytes(out / "table2.md", table2_markdown(jobs, groups, sweep, resamples, seed, route).encode())
+    atomic_bytes(out / "table2.md", table2_markdown(jobs, groups, sweep, resamples, seed, route, slurm).encode())
     return jobs
 
 
@@ -59,4 +64,5 @@ def rebuild(out: Path) -> str:
     inputs = json.loads((out / REPORT_INPUTS).read_text())
     sweep = Path(inputs["sweep"])
     jobs = jobs_from_runs_csv((out / "runs.csv").read_text(), sweep)
-    return table2_markdown(jobs, _columns(jobs), sweep, inputs["resamples"], inputs["seed"], inputs["route"])
+    slurm = {sweep / d: state for d, state in inputs.get("slurm", {}).items()}
+    return table2_markdown(jobs, _columns(jobs), sweep, inputs["resamples"], inputs["seed"], inputs["route"], slurm)

@@ -110,6 +110,24 @@ def censored_improvement(x: ArrayLike, y: ArrayLike) -> float:
     return float((wins.sum() + 0.5 * (wins.size - wins.sum() - losses.sum())) / wins.size)
 
 
+def gehan_test(x: ArrayLike, y: ArrayLike, *, resamples: int = RESAMPLES, seed: int = 0) -> tuple[float, float]:
+    """One-sided p values that x's runs reach the event sooner than y's, and later: a permutation test (Monte
+    Carlo, ``resamples`` shuffles of the pooled (time, observed) rows between the arms) of Gehan's score,
+    :func:`censored_improvement`. Exact under censoring in both arms, where a ratio of times bounds nothing."""
+    a, b = np.asarray(x, dtype=np.float64), np.asarray(y, dtype=np.float64)
+    observed = censored_improvement(a, b)
+    rows, n = np.concatenate([a, b]), len(a)
+    rng = np.random.default_rng(seed)
+    null = np.empty(resamples)
+    for i in range(resamples):
+        perm = rng.permutation(len(rows))
+        null[i] = censored_improvement(rows[perm[:n]], rows[perm[n:]])
+    eps = 1e-12  # the score is a multiple of 1 / (2 n m): equal scores compare equal despite rounding
+    sooner = (1 + int((null >= observed - eps).sum())) / (resamples + 1)
+    later = (1 + int((null <= observed + eps).sum())) / (resamples + 1)
+    return sooner, later
+
+
 def probability_of_improvement_ci(
     x: ArrayLike, y: ArrayLike, *, level: float = CI_LEVEL, resamples: int = RESAMPLES, seed: int = 0
 ) -> tuple[float, tuple[float, float] | None]:

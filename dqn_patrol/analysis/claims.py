@@ -15,8 +15,10 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike
 
+from dqn_patrol.analysis.censored import gehan_test
 from dqn_patrol.analysis.jobs import LOSS_HORIZON, Job, group_values
 from dqn_patrol.analysis.stats import (
+    binomial_p,
     bootstrap_ratio,
     clopper_pearson,
     fisher_exact,
@@ -29,12 +31,20 @@ from dqn_patrol.analysis.stats import (
 MIN_SEEDS = 5  # an arm with fewer runs gets no verdict: a bootstrap of 2-4 runs resamples a handful of sets
 
 
-def verdict(ci: tuple[float, float] | None, claimed: float | None, direction: str) -> str:
+LOWER, UPPER, NEITHER = "a lower bound", "an upper bound", "censored runs in both arms: neither bound"
+
+
+def verdict(ci: tuple[float, float] | None, claimed: float | None, direction: str, bound: str = "") -> str:
     """Supported when the interval excludes 1 on the claimed side; not supported when it lies on the other side
-    or excludes the claimed value while holding 1; inconclusive when it holds both (or is undefined)."""
+    or excludes the claimed value while holding 1; inconclusive when it holds both (or is undefined).
+
+    A ratio that censored runs make a bound keeps only what the bound allows: the true ratio of a lower bound can
+    be anywhere above it, so its interval has no upper end (an upper bound's no lower end, and neither bound's
+    none at all)."""
     if ci is None or not all(math.isfinite(v) for v in ci):
         return "inconclusive (too few runs)"
-    lo, hi = ci
+    lo = 0.0 if bound in (UPPER, NEITHER) else ci[0]
+    hi = math.inf if bound in (LOWER, NEITHER) else ci[1]
     if (hi < 1.0) if direction == "<" else (lo > 1.0):
         return "supported"
     if (lo > 1.0) if direction == "<" else (hi < 1.0):
@@ -58,14 +68,18 @@ class Claim:
     warning: str | None = None
     needed: int | None = None  # seeds per arm (pairs) to find the claimed effect, 80% power (stats.seeds_for_power)
     arm_sizes: tuple[int, ...] = ()  # runs in each arm (pairs: one arm); below MIN_SEEDS, no verdict
-    bound: str = ""  # "a lower bound" etc. where censored runs make the ratio one (censoring_bound)
+    bound: str = ""  # LOWER, UPPER or NEITHER where censored runs make the ratio a bound (censoring_bound)
     caveat: str = ""  # what the verdict must be read with (a confound)
+    direction_test: tuple[str, float] | None = None  # with NEITHER: a censoring-exact test's verdict and its p
 
     @property
     def verdict(self) -> str:
         if self.arm_sizes and min(self.arm_sizes) < MIN_SEEDS:
             return f"too few seeds for a verdict (n = {min(self.arm_sizes)} < {MIN_SEEDS})"
-        said = verdict(self.ci, self.claimed, self.direction)
+        said = verdict(self.ci, self.claimed, self.direction, self.bound)
+        if self.bound == NEITHER and self.direction_test is not None and said.startswith("inconclusive"):
+            said, p = self.direction_test  # the ratio bounds nothing: the direction from a test exact under censoring
+            said += f" (by the test exact under censoring, p = {p:.2g})"
         return f"{said}; {self.caveat}" if self.caveat else said
 
 
@@ -78,12 +92,21 @@ def censoring_bound(num_censored: int, den_censored: int) -> str:
     """What a ratio num / den of times with censored runs counted at their end is: a run censored in the numerator
     can only be slower (the ratio a lower bound), one in the denominator only make it smaller (an upper bound)."""
     if num_censored and den_censored:
-        return "censored runs in both arms: neither bound"
+        return NEITHER
     if num_censored:
-        return "a lower bound"
+        return LOWER
     if den_censored:
-        return "an upper bound"
+        return UPPER
     return ""
+
+
+def direction_by_test(p_faster: float, p_slower: float) -> tuple[str, float]:
+    """A "<" claim's verdict from two one-sided p values of a test exact under censoring (num faster, num slower)."""
+    if p_faster < 0.05:
+        return "supported", p_faster
+    if p_slower < 0.05:
+        return "not supported (opposite direction)", p_slower
+    return "inconclusive", min(1.0, 2 * min(p_faster, p_slower))
 
 
 def _by_seed(jobs: Sequence[Job], group: str, key: str) -> dict[int, float]:
@@ -113,7 +136,8 @@ def claims(jobs: Sequence[Job], resamples: int, seed: int) -> list[Claim]:
         r, ci = bootstrap_ratio(num, den, resamples=resamples, seed=seed)
         return Claim(
             label, paper, op, r, ci, f"{len(num)} / {len(den)}", claimed, direction, warning=few(num, den),
-            needed=seeds_for_power(den, num, paired=False, ratio=claimed), arm_sizes=(len(num), len(den)),
+            needed=None if claimed is None else seeds_for_power(den, num, paired=False, ratio=claimed),
+            arm_sizes=(len(num), len(den)),
             caveat=caveat,
         )  # fmt: skip
 
@@ -127,6 +151,13 @@ def claims(jobs: Sequence[Job], resamples: int, seed: int) -> list[Claim]:
             for j in jobs
             if j.finished and j.group == group and (seeds is None or j.seed in seeds)
         )
+
+    def rows(group: str) -> np.ndarray:
+        """(learning steps to the first loop or the end, completed) of each finished run of ``group``."""
+        return np.array(
+            [[float(j.value(TO_LOOP)), float(j.value("first_greedy_loop_learn_step") is not None)]
+             for j in jobs if j.finished and j.group == group and j.value(TO_LOOP) is not None]
+        ).reshape(-1, 2)  # fmt: skip
 
     def steps_claim(label: str, paper: str, num: str, den: str, claimed: float, paired: bool) -> Claim:
         """The geometric-mean ratio of learning steps to the first greedy loop (censored runs at their end),
@@ -146,9 +177,15 @@ def claims(jobs: Sequence[Job], resamples: int, seed: int) -> list[Claim]:
                 f"paired by seed: bootstrap of pairs; sign test (exact under censoring) {above} faster / {below} "
                 f"slower, p = {p:.2g}"
             )
+            n = above + below  # the sign test one-sided each way: exact whatever the censoring
+            by_sign = (
+                direction_by_test(binomial_p(above, n, 0.5, "greater"), binomial_p(below, n, 0.5, "greater"))
+                if n
+                else None
+            )
             return Claim(
                 label, paper, op, ratio, ci, f"{len(seeds)} pairs", claimed, "<", test, few(x, y),
-                seeds_for_power(x, y, paired=True, ratio=claimed), (len(seeds),), bound,
+                seeds_for_power(x, y, paired=True, ratio=claimed), (len(seeds),), bound, direction_test=by_sign,
             )  # fmt: skip
         x, y = np.array(list(a.values())), np.array(list(b.values()))
         if len(x) == 0 or len(y) == 0:
@@ -156,11 +193,18 @@ def claims(jobs: Sequence[Job], resamples: int, seed: int) -> list[Claim]:
         ratio, ci = stratified_bootstrap_ci(
             [y, x], lambda q, r: float(np.exp(np.log(q).mean() - np.log(r).mean())), resamples=resamples, seed=seed
         )
-        test = "unpaired: stratified bootstrap of each group's runs"
         bound = censoring_bound(censored(num), censored(den))
+        test = "unpaired: stratified bootstrap of each group's runs"
+        by_gehan = None
+        if bound == NEITHER:
+            sooner, later = gehan_test(rows(num), rows(den), resamples=resamples, seed=seed)
+            by_gehan = direction_by_test(sooner, later)
+            test += (
+                f"; Gehan's permutation test (censoring-exact): {num} sooner p = {sooner:.2g}, later p = {later:.2g}"
+            )
         return Claim(
             label, paper, op, ratio, ci, f"{len(y)} / {len(x)}", claimed, "<", test, few(x, y),
-            seeds_for_power(x, y, paired=False, ratio=claimed), (len(y), len(x)), bound,
+            seeds_for_power(x, y, paired=False, ratio=claimed), (len(y), len(x)), bound, direction_test=by_gehan,
         )  # fmt: skip
 
     def completion_claim() -> Claim:

@@ -282,11 +282,11 @@ def slurm_states(sweep: Path) -> dict[Path, str]:
     return states
 
 
-def _failed_section(jobs: Sequence[Job], sweep: Path) -> list[str]:
-    """The failed jobs, then the finished runs that carry a note (e.g. no readable loss curve)."""
+def _failed_section(jobs: Sequence[Job], sweep: Path, slurm: dict[Path, str]) -> list[str]:
+    """The failed jobs (with their Slurm states, :func:`slurm_states`), then the finished runs that carry a note
+    (e.g. no readable loss curve)."""
     failed = [j for j in jobs if not j.finished]
     lines = ["## Failed jobs", ""]
-    slurm = slurm_states(sweep)
     if failed:
         lines += ["| Job | Group | Overrides | Why |", "|---|---|---|---|"]
         for j in failed:
@@ -313,15 +313,22 @@ def _figures_section(route: str) -> list[str]:
 
 
 def table2_markdown(
-    jobs: Sequence[Job], groups: Sequence[str], sweep: Path, resamples: int, seed: int, route: str
+    jobs: Sequence[Job],
+    groups: Sequence[str],
+    sweep: Path,
+    resamples: int,
+    seed: int,
+    route: str,
+    slurm: dict[Path, str] | None = None,
 ) -> str:
-    """The whole of ``table2.md``; ``route`` says what ``route.png`` shows, or why it was not drawn."""
+    """The whole of ``table2.md``; ``route`` says what ``route.png`` shows, or why it was not drawn; ``slurm`` the
+    Slurm states of the sweep's jobs (default: read from the sweep dir)."""
     sections = [
         _intro(jobs, sweep, resamples, seed),
         _table_section(jobs, groups, resamples, seed),
         _measures_section(jobs, groups, resamples, seed),
         _claims_section(jobs, resamples, seed),
-        _failed_section(jobs, sweep),
+        _failed_section(jobs, sweep, slurm_states(sweep) if slurm is None else slurm),
         _figures_section(route),
     ]
     return "\n\n".join("\n".join(s) for s in sections) + "\n"

@@ -285,6 +285,26 @@ def wilcoxon_signed_rank(a: ArrayLike, b: ArrayLike) -> tuple[float, float]:
     d = d[d != 0]
     if d.size == 0:
         return 0.0, 1.0
+    counts, obs = _signed_rank_null(d)
+    low, high = int(counts[: obs + 1].sum()), int(counts[obs:].sum())
+    return obs / 2, min(1.0, 2 * min(low, high) / 2**d.size)
+
+
+def wilcoxon_greater(a: ArrayLike, b: ArrayLike) -> tuple[float, float]:
+    """The exact one-sided Wilcoxon signed-rank tests of :func:`wilcoxon_signed_rank`'s null: ``(p_greater,
+    p_less)``, P(W+ >= w+) (the differences ``a - b`` lean positive) and P(W+ <= w+). Each is the tail in its
+    direction, so the direction comes from the ranks, not from the median difference (which can disagree)."""
+    d = np.asarray(a, dtype=np.float64) - np.asarray(b, dtype=np.float64)
+    d = d[d != 0]
+    if d.size == 0:
+        return 1.0, 1.0
+    counts, obs = _signed_rank_null(d)
+    return int(counts[obs:].sum()) / 2**d.size, int(counts[: obs + 1].sum()) / 2**d.size
+
+
+def _signed_rank_null(d: np.ndarray) -> tuple[np.ndarray, int]:
+    """The permutation distribution of twice W+ for the non-zero differences ``d`` (counts over the 2^n sign
+    patterns, average ranks for ties, all in integers) and twice the observed W+."""
     absd = np.abs(d)
     order = np.argsort(absd, kind="stable")
     ranks2 = np.empty(d.size, dtype=np.int64)  # twice the average ranks: integers
@@ -298,9 +318,7 @@ def wilcoxon_signed_rank(a: ArrayLike, b: ArrayLike) -> tuple[float, float]:
     counts[0] = 1
     for r in ranks2:  # each rank joins W+ or not, every sign pattern once
         counts[r:] = counts[r:] + counts[: counts.size - r].copy()
-    obs = int(ranks2[d > 0].sum())
-    low, high = int(counts[: obs + 1].sum()), int(counts[obs:].sum())
-    return obs / 2, min(1.0, 2 * min(low, high) / 2**d.size)
+    return counts, int(ranks2[d > 0].sum())
 
 
 def trim_mean(values: ArrayLike, proportion: float = 0.25) -> float:
