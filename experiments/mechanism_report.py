@@ -206,16 +206,17 @@ def p1(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
     return out
 
 
-def pairwise(rows: list[dict[str, Any]], better: str, worse: str) -> list[dict[str, Any]]:
+def pairwise(rows: list[dict[str, Any]], better: str, worse: str, key: str = "final_completed") -> list[dict[str, Any]]:
     """P2 / P3: ``better`` completes more often than ``worse`` at r in {0.7, 0.8, 0.9} and both gammas (one-sided
-    Fisher, Holm over the 6 cells); a cell not rejected gets TOST at the margin."""
+    Fisher, Holm over the 6 cells); a cell not rejected gets TOST at the margin. ``key``: the completion measure
+    (the design's is the final patrol's; the best periodic patrol's is the exploratory look beside it)."""
     from dqn_patrol.analysis.stats import fisher_greater, holm, tost_proportions
 
     out: list[dict[str, Any]] = []
     for gamma in GAMMAS:
         for r in (0.7, 0.8, 0.9):
-            kb, nb = completions(cell_runs(rows, better, r, gamma))
-            kw, nw = completions(cell_runs(rows, worse, r, gamma))
+            kb, nb = completions(cell_runs(rows, better, r, gamma), key)
+            kw, nw = completions(cell_runs(rows, worse, r, gamma), key)
             eq = tost_proportions(kb, nb, kw, nw, MARGIN)
             out.append({"gamma": gamma, "r": r, "kb": kb, "nb": nb, "kw": kw, "nw": nw,
                         "p": fisher_greater(kw, nw, kb, nb), "p_opp": fisher_greater(kb, nb, kw, nw),
@@ -357,14 +358,20 @@ def plot_boundary(rows: list[dict[str, Any]], path: Path) -> None:
             y = np.array([k / n for k, n in ks])
             ci = np.array([clopper_pearson(k, n) for k, n in ks])
             x = np.array(RATIOS) + (j - 1) * 0.012
-            ax.errorbar(x, y, yerr=[y - ci[:, 0], ci[:, 1] - y], marker="os^"[j], capsize=3, label=algo)
+            bar = ax.errorbar(
+                x, y, yerr=[y - ci[:, 0], ci[:, 1] - y], marker="os^"[j], capsize=3, label=f"{algo}, final"
+            )
+            best = [completions(cell_runs(rows, algo, r, gamma), "best_completed") for r in RATIOS]
+            ax.plot(x, [k / n for k, n in best], ls="--", marker="os^"[j], mfc="none", color=bar[0].get_color(),
+                    alpha=0.7, label=f"{algo}, best periodic patrol")  # fmt: skip
         ax.axvline(1.0, color="tab:red", ls="--", label="optimum stops: mu = 1 - gamma")
         ax.set_title(f"gamma = {gamma:g}")
         ax.set_xlabel("r = mu / (1 - gamma)")
-        ax.set_ylabel("final greedy completion")
+        ax.set_ylabel("share of seeds completing the loop")
         ax.set_ylim(-0.05, 1.05)
-        ax.legend(loc="lower left", fontsize=8)
-    fig.tight_layout()
+    handles, labels = axes[0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="lower center", ncol=4, fontsize=8)
+    fig.tight_layout(rect=(0, 0.16, 1, 1))
     save_figure(fig, path, dpi=110)
 
 
@@ -376,6 +383,28 @@ def commit_of(path: Path) -> str:
     except (OSError, subprocess.CalledProcessError):
         return DESIGN_COMMIT
     return out or DESIGN_COMMIT
+
+
+def summary(rows: list[dict[str, Any]]) -> list[str]:
+    """One line per prediction: how many of its tests came out confirmed, refuted or undecided."""
+
+    cells = pairwise(rows, "double", "dqn") + pairwise(rows, "nstep", "double")
+    floor = sum(max(x["kb"] / x["nb"], x["kw"] / x["nw"]) <= 2 / 40 for x in cells)
+
+    def count(results: list[dict[str, Any]]) -> str:
+        kinds = [x["verdict"].split(" (")[0] for x in results]
+        return ", ".join(f"{k} {kinds.count(k)}" for k in ("confirmed", "refuted", "undecided") if kinds.count(k))
+
+    return [
+        f"- P1, the learned boundary lies below the optimum's (dqn at r = 0.9 under 50%, 2 cells): {count(p1(rows))}.",
+        f"- P2, Double DQN completes more often than DQN (6 cells): {count(pairwise(rows, 'double', 'dqn'))}.",
+        f"- P3, n-step completes more often than Double DQN (6 cells): {count(pairwise(rows, 'nstep', 'double'))}.",
+        f"- P4, failing runs overestimate loitering against going (3 algos): {count(p4(rows))}.",
+        f"- P5, at least 80% of failures are cycles on bonus cells (3 algos): {count(p5(rows))}.",
+        f"- Of P2's and P3's 12 refutable cells, {floor} have both arms at 2 of 40 or fewer on the final patrol: there "
+        "the TOST equivalence that refutes is a floor, where the final patrol tells no algorithm apart (see the "
+        "exploratory section).",
+    ]
 
 
 def report_lines(
@@ -398,6 +427,10 @@ def report_lines(
         f"Training took {sum(wall['train_s']) / 60:.0f} min on this machine's 2 CPUs, {wall['jobs']} jobs at a time "
         f"(the sum over {len(wall['train_s'])} invocation{'s' if len(wall['train_s']) != 1 else ''} of "
         "`python -m experiments.mechanism` that trained).",
+        "",
+        "## Verdicts",
+        "",
+        *summary(rows),
         "",
         "## Budget (the pilot)",
         "",
@@ -497,6 +530,38 @@ def report_lines(
         )
     lines += [
         "",
+        "## Exploratory, not pre-registered: the best periodic patrol",
+        "",
+        "The final patrol is the design's primary measure, and it is unstable: at mu = 0, where nothing pays for "
+        "loitering, "
+        + "; ".join(
+            "{} at gamma {:g} completes {}/{} with its final weights and {}/{} at some periodic patrol".format(
+                a,
+                g,
+                *completions(cell_runs(rows, a, 0.0, g)),
+                *completions(cell_runs(rows, a, 0.0, g), "best_completed"),
+            )
+            for g in GAMMAS
+            for a in ALGOS
+        )
+        + ". Many of P2's and P3's cells sit at 0/40 on the final patrol, where no algorithm can be told apart. "
+        "The same one-sided Fisher tests with Holm on the best periodic patrol (measure 3), decided after seeing "
+        "the results and so only a lead for a new pre-registered study:",
+        "",
+        "| test | gamma | r | better | worse | p (Fisher, one-sided) | Holm p |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for name, better, worse in (
+        ("P2 on the best patrol", "double", "dqn"),
+        ("P3 on the best patrol", "nstep", "double"),
+    ):
+        for x in pairwise(rows, better, worse, "best_completed"):
+            lines.append(
+                f"| {name} | {x['gamma']:g} | {x['r']:g} | {better} {x['kb']}/{x['nb']} | "
+                f"{worse} {x['kw']}/{x['nw']} | {_p(x['p'])} | {_p(x['p_adj'])} |"
+            )
+    lines += [
+        "",
         "**r = 1.1** (the optimum never completes; descriptive): "
         + "; ".join(
             f"{algo} at gamma {g:g} {completions(cell_runs(rows, algo, 1.1, g))[0]}/"
@@ -506,7 +571,7 @@ def report_lines(
         )
         + ".",
         "",
-        "![final greedy completion against r](boundary.png)",
+        "![completion against r: final patrol (solid, 95% intervals), best periodic one (dashed)](boundary.png)",
         "",
     ]
     return lines

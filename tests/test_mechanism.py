@@ -137,8 +137,6 @@ def test_the_runner_end_to_end_on_a_tiny_budget_then_reads_instead_of_training(t
 
 
 def test_the_committed_report_is_rebuilt_from_its_committed_per_run_files(tmp_path):
-    if not (M.OUT / "runs.csv").is_file():
-        pytest.skip("the study's runs are not committed yet")
     for name in ("runs.csv", "pilot.json", "wall.json"):
         shutil.copy(M.OUT / name, tmp_path / name)
     R.render(tmp_path, M.SEEDS)
