@@ -753,7 +753,7 @@ def multiplicity(tests: Tests) -> list[str]:
     for family in (lambda w: not w.startswith(TOST), lambda w: w.startswith(TOST)):
         chosen = [(what, p) for what, p in tests if family(what)]
         for (what, p), adj in zip(chosen, holm([p for _, p in chosen]), strict=True):
-            lines.append(f"| {what} | {p:.2g} | {adj:.2g} |")
+            lines.append(f"| {what} | {p:.3g} | {adj:.3g} |")
     return [*lines, ""]
 
 

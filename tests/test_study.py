@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from experiments.study import cells, render
+from experiments.study import BUDGET, OUT, SEEDS, cells, render
 from tests.conftest import PYTHON, ROOT
 
 
@@ -80,3 +80,11 @@ def test_a_smoke_study_of_parts_b_e_f_writes_their_tables_and_figures(tmp_path):
     assert "Parts A and F together" in md  # part F's bands (over F alone here)
     for figure in ("fidelity.png", "generality.png"):
         assert (out / figure).stat().st_size > 1000, figure
+
+
+def test_the_committed_study_is_rebuilt_from_its_committed_per_run_file(tmp_path):
+    for name in ("runs.csv", "wall.json"):
+        shutil.copy(OUT / name, tmp_path / name)
+    render(SEEDS, tmp_path, cells(BUDGET), BUDGET)
+    assert (tmp_path / "study.md").read_text() == (OUT / "study.md").read_text()
+    assert (tmp_path / "cells.csv").read_text() == (OUT / "cells.csv").read_text()
