@@ -385,10 +385,20 @@ def commit_of(path: Path) -> str:
     return out or DESIGN_COMMIT
 
 
-def summary(rows: list[dict[str, Any]]) -> list[str]:
-    """One line per prediction: how many of its tests came out confirmed, refuted or undecided."""
+def predictions(rows: list[dict[str, Any]]) -> dict[str, list[dict[str, Any]]]:
+    """Every prediction's tests, computed once (P4's exact Wilcoxon over hundreds of runs takes seconds)."""
+    return {
+        "P1": p1(rows),
+        "P2": pairwise(rows, "double", "dqn"),
+        "P3": pairwise(rows, "nstep", "double"),
+        "P4": p4(rows),
+        "P5": p5(rows),
+    }
 
-    cells = pairwise(rows, "double", "dqn") + pairwise(rows, "nstep", "double")
+
+def summary(tested: dict[str, list[dict[str, Any]]]) -> list[str]:
+    """One line per prediction: how many of its tests came out confirmed, refuted or undecided."""
+    cells = tested["P2"] + tested["P3"]
     floor = sum(max(x["kb"] / x["nb"], x["kw"] / x["nw"]) <= 2 / 40 for x in cells)
 
     def count(results: list[dict[str, Any]]) -> str:
@@ -396,11 +406,12 @@ def summary(rows: list[dict[str, Any]]) -> list[str]:
         return ", ".join(f"{k} {kinds.count(k)}" for k in ("confirmed", "refuted", "undecided") if kinds.count(k))
 
     return [
-        f"- P1, the learned boundary lies below the optimum's (dqn at r = 0.9 under 50%, 2 cells): {count(p1(rows))}.",
-        f"- P2, Double DQN completes more often than DQN (6 cells): {count(pairwise(rows, 'double', 'dqn'))}.",
-        f"- P3, n-step completes more often than Double DQN (6 cells): {count(pairwise(rows, 'nstep', 'double'))}.",
-        f"- P4, failing runs overestimate loitering against going (3 algos): {count(p4(rows))}.",
-        f"- P5, at least 80% of failures are cycles on bonus cells (3 algos): {count(p5(rows))}.",
+        f"- P1, the learned boundary lies below the optimum's (dqn at r = 0.9 under 50%, 2 cells): "
+        f"{count(tested['P1'])}.",
+        f"- P2, Double DQN completes more often than DQN (6 cells): {count(tested['P2'])}.",
+        f"- P3, n-step completes more often than Double DQN (6 cells): {count(tested['P3'])}.",
+        f"- P4, failing runs overestimate loitering against going (3 algos): {count(tested['P4'])}.",
+        f"- P5, at least 80% of failures are cycles on bonus cells (3 algos): {count(tested['P5'])}.",
         f"- Of P2's and P3's 12 refutable cells, {floor} have both arms at 2 of 40 or fewer on the final patrol: there "
         "the TOST equivalence that refutes is a floor, where the final patrol tells no algorithm apart (see the "
         "exploratory section).",
@@ -412,6 +423,7 @@ def report_lines(
 ) -> list[str]:
     design = Path(__file__).resolve().parent / "mechanism" / "design.md"
     changed = commit_of(design)
+    tested = predictions(rows)
     registered = f"`{DESIGN_COMMIT}`" + (
         "" if changed.startswith(DESIGN_COMMIT) else f" (design.md changed since, at `{changed}`)"
     )
@@ -430,7 +442,7 @@ def report_lines(
         "",
         "## Verdicts",
         "",
-        *summary(rows),
+        *summary(tested),
         "",
         "## Budget (the pilot)",
         "",
@@ -465,13 +477,14 @@ def report_lines(
         "| gamma | completed | one-sided 95% upper bound | p (binomial, < 0.5) | Holm p | verdict |",
         "|---|---|---|---|---|---|",
     ]
-    for x in p1(rows):
+    for x in tested["P1"]:
         lines.append(
             f"| {x['gamma']:g} | {x['k']}/{x['n']} | {100 * x['upper']:.0f}% | {_p(x['p'])} | {_p(x['p_adj'])} | "
             f"{x['verdict']} |"
         )
     for name, better, worse in (("P2 (Double DQN moves it toward the optimum)", "double", "dqn"),
                                 ("P3 (n-step moves it further)", "nstep", "double")):  # fmt: skip
+        key = name[:2]
         lines += [
             "",
             f"**{name}: {better} completes more often than {worse}.**",
@@ -480,7 +493,7 @@ def report_lines(
             "(margin 0.25) | verdict |",
             "|---|---|---|---|---|---|---|---|---|",
         ]
-        for x in pairwise(rows, better, worse):
+        for x in tested[key]:
             lines.append(
                 f"| {x['gamma']:g} | {x['r']:g} | {x['kb']}/{x['nb']} | {x['kw']}/{x['nw']} | {_p(x['p'])} | "
                 f"{_p(x['p_adj'])} | {_p(x['p_opp_adj'])} | {_p(x['tost_p'])} | {x['verdict']} |"
@@ -494,7 +507,7 @@ def report_lines(
         "one-sided) | Holm p | verdict |",
         "|---|---|---|---|---|---|---|---|---|",
     ]
-    for x in p4(rows):
+    for x in tested["P4"]:
         if not x["n"]:
             lines.append(f"| {x['algo']} | 0 | - | - | - | - | - | - | {x['verdict']} |")
             continue
@@ -510,7 +523,7 @@ def report_lines(
         "p (binomial, > 0.8) | Holm p | verdict |",
         "|---|---|---|---|---|---|---|",
     ]
-    for x in p5(rows):
+    for x in tested["P5"]:
         low = "-" if x["lower"] is None else f"{100 * x['lower']:.0f}%"
         kinds = " / ".join(str(v) for v in x["kinds"].values())
         lines.append(
