@@ -90,7 +90,7 @@ def loss_auc(jobs: Sequence[Job], groups: Sequence[str]) -> dict[str, list[float
 
 def censoring_bound(num_censored: int, den_censored: int) -> str:
     """What a ratio num / den of times with censored runs counted at their end is: a run censored in the numerator
-    can only be slower (the ratio a lower bound), one in the denominator only make it smaller (an upper bound)."""
+    can only be slower (the ratio a lower bound); one in the denominator can only make it smaller (an upper bound)."""
     if num_censored and den_censored:
         return NEITHER
     if num_censored:
