@@ -570,13 +570,19 @@ def part_d(rows: list[dict[str, Any]], runs: dict[str, list[dict[str, Any]]], bu
         lines.append(f"| mu = 0.05, 0 from learning step {r['mu_switch_step']} | {_row(r)} |")
     aa = {r["variant"]: r for r in d if r.get("variant")}
     if len(aa) == 2:
-        from dqn_patrol.analysis.stats import paired_median_ratio, sign_test
+        from dqn_patrol.analysis.claims import censoring_bound
+        from dqn_patrol.analysis.stats import sign_test
 
         t = {v: steps_to_loop(runs[aa[v]["cell"]], budget)[0] for v in aa}
+        done = {v: steps_to_loop(runs[aa[v]["cell"]], budget)[1] for v in aa}
         same = int(np.sum(t["mu1e6"] == t["changeable"]))
-        ratio, paired = paired_median_ratio(t["mu1e6"], t["changeable"])
-        lo, hi = paired if paired is not None else (float("nan"), float("nan"))
-        lo_u, hi_u = interval([t["mu1e6"], t["changeable"]], lambda a, b: float(np.median(b) / np.median(a)))
+        # The geometric-mean ratio (exp of the mean log ratio, as Table 2's claims), paired by seed; censored runs
+        # make it the bound censoring_bound names, and the sign test beside it is exact under censoring.
+        d = np.log(t["changeable"]) - np.log(t["mu1e6"])
+        ratio = float(np.exp(d.mean()))
+        lo, hi = interval([d], lambda x: float(np.exp(x.mean())))
+        bound = censoring_bound(int((~done["changeable"]).sum()), int((~done["mu1e6"]).sum()))
+        said = f" ({bound})" if bound else ""
         below, above, p = sign_test(t["mu1e6"], t["changeable"])
         tests.append(("D: A/A control, learning steps to the first loop, changeable against mu1e6 (sign test)", p))
         aa_eq = equivalence(aa["changeable"]["completed"], aa["changeable"]["n_seeds"], aa["mu1e6"]["completed"],
@@ -585,10 +591,11 @@ def part_d(rows: list[dict[str, Any]], runs: dict[str, list[dict[str, Any]]], bu
             f"| mu1e6 (the A/A control's first arm) | {_row(aa['mu1e6'])} |",
             f"| changeable (1e-6, then 0 from step 500) | {_row(aa['changeable'])} |",
             "",
-            f"A/A control: changeable over mu1e6, median learning steps to the first loop: {ratio:.2f}, paired "
-            f"95% CI [{lo:.2f}, {hi:.2f}], unpaired [{lo_u:.2f}, {hi_u:.2f}]; {same} of {len(t['mu1e6'])} seeds "
-            f"reach their first loop at the same learning step in both; sign test on the pairs: changeable sooner "
-            f"in {above}, later in {below}, p = {p:.3g}. Completion, changeable against mu1e6: {aa_eq}.",
+            f"A/A control: changeable over mu1e6, geometric-mean ratio of learning steps to the first loop (censored "
+            f"runs at the budget): {ratio:.2f}{said}, paired 95% CI [{lo:.2f}, {hi:.2f}]; {same} of "
+            f"{len(t['mu1e6'])} seeds reach their first loop at the same learning step in both; sign test on the "
+            f"pairs (exact under censoring): changeable sooner in {above}, later in {below}, p = {p:.3g}. Completion, "
+            f"changeable against mu1e6: {aa_eq}.",
         ]
     return [*lines, ""]
 
