@@ -330,6 +330,8 @@ class Patrol:
 
     segments: list[Segment]
     result: PatrolResult  # for dqn_patrol.render.draw_route
+    states: np.ndarray  # (N,) the model's state before each move, in order (each once: a repeat ends the patrol)
+    observations: np.ndarray  # (N, obs_dim) what the env showed the agent in each of those states
 
     @property
     def completed(self) -> bool:
@@ -343,8 +345,8 @@ def optimal_patrol(env: PatrolRingEnv, model: Model, sol: Solution) -> Patrol:
 
     sim = copy.deepcopy(env)
     sim.max_episode_steps = sys.maxsize  # the infinite-horizon policy; the cap is not part of its problem
-    sim.reset(options={"restart": True})
-    gamma, segments = model.gamma, []
+    obs, _ = sim.reset(options={"restart": True})
+    gamma, segments, states, observations = model.gamma, [], [], []
     path, total_steps, ret_all, reason = [sim.agent_pos], 0, 0.0, "cycle"
     while True:
         seg, start = sim.segment, sim.agent_pos
@@ -353,7 +355,9 @@ def optimal_patrol(env: PatrolRingEnv, model: Model, sol: Solution) -> Patrol:
         info: dict[str, object] = {}
         while True:
             s = model.state(seg, sim.agent_pos, sim.state_dict()["winding"])
-            _, reward, terminated, _, info = sim.step(int(sol.policy[s]))
+            states.append(s)
+            observations.append(obs)
+            obs, reward, terminated, _, info = sim.step(int(sol.policy[s]))
             ret += gamma**steps * reward
             steps += 1
             ret_all += reward
@@ -371,7 +375,7 @@ def optimal_patrol(env: PatrolRingEnv, model: Model, sol: Solution) -> Patrol:
             reason = "collision"
         if not reached or info.get("loop_completed"):
             break
-        sim.reset()
+        obs, _ = sim.reset()
     done = bool(info.get("loop_completed"))
     blocked = [(int(r), int(c)) for r, c in np.argwhere(sim.blocked)]
     reached_n = sum(s.reached for s in segments)
@@ -379,7 +383,7 @@ def optimal_patrol(env: PatrolRingEnv, model: Model, sol: Solution) -> Patrol:
         done, int(reason == "collision"), total_steps, reached_n, path, blocked, "loop completed" if done else reason,
         ret=ret_all,
     )  # fmt: skip
-    return Patrol(segments, result)
+    return Patrol(segments, result, np.array(states, dtype=np.intp), np.stack(observations))
 
 
 def describe(env: PatrolRingEnv, mu: float) -> tuple[Patrol, float]:

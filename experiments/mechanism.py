@@ -101,6 +101,11 @@ def train_all(jobs: list[Job], sweep: Path, workers: int) -> float:
     return time.perf_counter() - start
 
 
+def finished(jobs: list[Job], sweep: Path) -> bool:
+    """Whether every seed of every job has written its metrics (the last file a finished run writes)."""
+    return all((d / "metrics.json").is_file() for j in jobs for d in seed_dirs(sweep / j.name, j.first_seed, j.seeds))
+
+
 def seed_dirs(run_dir: Path, first: int, seeds: int) -> list[Path]:
     """The run dirs of seeds first..first + seeds - 1 of a batch (the run dir itself for one seed)."""
     return [run_dir / f"seed{first + k}" for k in range(seeds)] if seeds > 1 else [run_dir]
@@ -155,11 +160,13 @@ def same_network(pilot_dir: Path, check_dir: Path, seeds: int, budget: int) -> b
         short = np.load(short_dir / "losses.npy")
         if not np.array_equal(np.load(long_dir / "losses.npy")[: len(short)], short):
             return False
+        from dqn_patrol.analysis.curves import scalar_curves
+
         m = json.loads((short_dir / "metrics.json").read_text())
-        at = {tag: eval_curve(long_dir, tag).get(budget) for tag in ("eval/completed", "eval/segments_reached")}
-        if at["eval/completed"] != float(m["greedy_loop_completed"]):
+        evals = scalar_curves(long_dir, "eval/")  # the event files read once for both tags
+        if evals.get("eval/completed", {}).get(budget) != float(m["greedy_loop_completed"]):
             return False
-        if at["eval/segments_reached"] != float(m["greedy_segments_reached"]):
+        if evals.get("eval/segments_reached", {}).get(budget) != float(m["greedy_segments_reached"]):
             return False
     return True
 
@@ -266,19 +273,13 @@ def main(argv: list[str] | None = None) -> None:
     sweep = args.sweep or SWEEP / (f"seeds{SEEDS}" if full else smaller)
     out = args.out or (OUT if full else sweep / "report")
     t0 = time.perf_counter()
-    fresh = not all(
-        (d / "metrics.json").is_file()
-        for j in [pilot_job(g, args.pilot_seeds, budgets, args.eval_period) for g in GAMMAS]
-        for d in seed_dirs(sweep / j.name, j.first_seed, j.seeds)
-    )
+    fresh = not finished([pilot_job(g, args.pilot_seeds, budgets, args.eval_period) for g in GAMMAS], sweep)
     try:
         pilots = choose_budgets(sweep, args.pilot_seeds, budgets, args.eval_period, needed, args.jobs)
         for p in pilots:
             print(f"pilot gamma {p.gamma}: completions {p.completed} -> budget {p.budget}", file=sys.stderr, flush=True)
         jobs = cell_jobs({p.gamma: p.budget for p in pilots}, args.seeds, args.eval_period)
-        fresh = fresh or not all(
-            (d / "metrics.json").is_file() for j in jobs for d in seed_dirs(sweep / j.name, j.first_seed, j.seeds)
-        )
+        fresh = fresh or not finished(jobs, sweep)
         train_all(jobs, sweep, args.jobs)
     finally:  # the seconds of each invocation that trained, an interrupted one's too: a restarted study's add up
         if fresh:

@@ -8,7 +8,6 @@ greedy patrol again (it must end as the run's own did) and asks whether its cycl
 
 from __future__ import annotations
 
-import csv
 import json
 import subprocess
 import sys
@@ -17,7 +16,18 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from experiments.mechanism import ALGOS, ALPHA, DESIGN_COMMIT, GAMMAS, MARGIN, RATIOS, Job, mu_of, seed_dirs
+from dqn_patrol.analysis.rows import read_rows, write_rows
+from experiments.mechanism import (
+    ALGOS,
+    ALPHA,
+    DESIGN_COMMIT,
+    GAMMAS,
+    MARGIN,
+    RATIOS,
+    Job,
+    mu_of,
+    seed_dirs,
+)
 
 if TYPE_CHECKING:
     from experiments.mechanism import Pilot
@@ -30,28 +40,6 @@ COLUMNS = (
 
 
 # ----------------------------------------------------------------------------------------------- measures
-
-
-def optimal_route(env: Any, model: Any, sol: Any) -> tuple[np.ndarray, np.ndarray]:
-    """The states of the optimal (stationary) policy's patrol from S and the observations the env gives in them,
-    up to the loop's completion, a collision, or the first state seen twice (the optimum loiters there)."""
-    sim = __import__("copy").deepcopy(env)
-    sim.max_episode_steps = sys.maxsize  # the infinite-horizon policy: the cap is not part of its problem
-    obs, _ = sim.reset(options={"restart": True})
-    states: list[int] = []
-    observations = []
-    while True:
-        s = model.state(sim.segment, sim.agent_pos, sim.state_dict()["winding"])
-        if s in states:
-            break
-        states.append(s)
-        observations.append(obs)
-        obs, _, _, _, info = sim.step(int(sol.policy[s]))
-        if info["loop_completed"] or info["collision"]:
-            break
-        if info["target_reached"]:
-            obs, _ = sim.reset()
-    return np.array(states, dtype=np.intp), np.stack(observations)
 
 
 def q_errors(q: np.ndarray, q_star: np.ndarray, go: np.ndarray) -> tuple[float, float]:
@@ -81,11 +69,12 @@ class CellTruth:
     """The exact solution of one cell's MDP and its optimal route, shared by the cell's seeds."""
 
     def __init__(self, env: Any, mu: float) -> None:
-        from dqn_patrol.optimum import build_model, solve
+        from dqn_patrol.optimum import build_model, optimal_patrol, solve
 
         self.model = build_model(env)
         self.sol = solve(self.model, mu)
-        self.states, self.obs = optimal_route(env, self.model, self.sol)
+        route = optimal_patrol(env, self.model, self.sol)  # its states and what the env showed in each
+        self.states, self.obs = route.states, route.observations
         self.q_star = self.sol.q[:, self.states].T
         self.go = self.sol.policy[self.states]
 
@@ -144,34 +133,6 @@ def measure_all(jobs: list[Job], sweep: Path) -> list[dict[str, Any]]:
     return [row for job in jobs for row in measure_job(job, sweep)]
 
 
-def write_runs(rows: list[dict[str, Any]], path: Path) -> None:
-    with path.open("w", newline="") as fh:
-        writer = csv.DictWriter(fh, fieldnames=COLUMNS, lineterminator="\n")
-        writer.writeheader()
-        for r in rows:
-            writer.writerow({k: "" if r[k] is None else r[k] for k in COLUMNS})
-
-
-def read_runs(path: Path) -> list[dict[str, Any]]:
-    """runs.csv back as rows of typed values (what the report is built from)."""
-
-    def value(key: str, text: str) -> Any:
-        if text == "":
-            return None
-        if key in ("algo", "final_end"):
-            return text
-        if text in ("True", "False"):
-            return text == "True"
-        return (
-            int(text)
-            if key in ("seed", "budget", "first_loop_env_step", "final_segments", "route_states")
-            else float(text)
-        )
-
-    with path.open(newline="") as fh:
-        return [{k: value(k, v) for k, v in row.items()} for row in csv.DictReader(fh)]
-
-
 # ------------------------------------------------------------------------------------------------- tests
 
 
@@ -191,9 +152,21 @@ def verdict(p_adj: float, p_opposite_adj: float | None, equivalent: bool = False
     return "undecided"
 
 
+def judge(family: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Holm over a prediction's family, each way ("p" in the predicted direction, "p_opp" the other), and each
+    test's verdict: refuted also by TOST equivalence where a test has it, undecided where it had no runs."""
+    from dqn_patrol.analysis.stats import holm
+
+    adjusted = zip(family, holm([x["p"] for x in family]), holm([x["p_opp"] for x in family]), strict=True)
+    for x, a, b in adjusted:
+        said = verdict(a, b, bool(x.get("equivalent")) and a >= ALPHA) if x.get("n", 1) else "undecided (no failures)"
+        x |= {"p_adj": a, "p_opp_adj": b, "verdict": said}
+    return family
+
+
 def p1(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
     """P1: for dqn at r = 0.9, completion under 50% (exact binomial test, one-sided; Holm over the gammas)."""
-    from dqn_patrol.analysis.stats import binomial_p, clopper_pearson, holm
+    from dqn_patrol.analysis.stats import binomial_p, clopper_pearson
 
     out: list[dict[str, Any]] = []
     for gamma in GAMMAS:
@@ -201,16 +174,14 @@ def p1(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
         upper = clopper_pearson(k, n, level=1 - 2 * ALPHA)[1]  # the one-sided 95% upper bound
         out.append({"gamma": gamma, "k": k, "n": n, "upper": upper, "p": binomial_p(k, n, 0.5, "less"),
                     "p_opp": binomial_p(k, n, 0.5, "greater")})  # fmt: skip
-    for x, a, b in zip(out, holm([x["p"] for x in out]), holm([x["p_opp"] for x in out]), strict=True):
-        x |= {"p_adj": a, "verdict": verdict(a, b)}
-    return out
+    return judge(out)
 
 
 def pairwise(rows: list[dict[str, Any]], better: str, worse: str, key: str = "final_completed") -> list[dict[str, Any]]:
     """P2 / P3: ``better`` completes more often than ``worse`` at r in {0.7, 0.8, 0.9} and both gammas (one-sided
     Fisher, Holm over the 6 cells); a cell not rejected gets TOST at the margin. ``key``: the completion measure
     (the design's is the final patrol's; the best periodic patrol's is the exploratory look beside it)."""
-    from dqn_patrol.analysis.stats import fisher_greater, holm, tost_proportions
+    from dqn_patrol.analysis.stats import fisher_greater, tost_proportions
 
     out: list[dict[str, Any]] = []
     for gamma in GAMMAS:
@@ -221,10 +192,7 @@ def pairwise(rows: list[dict[str, Any]], better: str, worse: str, key: str = "fi
             out.append({"gamma": gamma, "r": r, "kb": kb, "nb": nb, "kw": kw, "nw": nw,
                         "p": fisher_greater(kw, nw, kb, nb), "p_opp": fisher_greater(kb, nb, kw, nw),
                         "tost_p": max(eq.p_low, eq.p_high), "equivalent": eq.equivalent})  # fmt: skip
-    adj, adj_opp = holm([x["p"] for x in out]), holm([x["p_opp"] for x in out])
-    for x, a, b in zip(out, adj, adj_opp, strict=True):
-        x |= {"p_adj": a, "p_opp_adj": b, "verdict": verdict(a, b, bool(x["equivalent"]) and a >= ALPHA)}
-    return out
+    return judge(out)
 
 
 def failures(rows: list[dict[str, Any]], algo: str) -> list[dict[str, Any]]:
@@ -235,7 +203,7 @@ def failures(rows: list[dict[str, Any]], algo: str) -> list[dict[str, Any]]:
 def p4(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
     """P4: among failing runs at r < 1, the loiter action's Q - Q* exceeds the go action's (the exact one-sided
     Wilcoxon signed-rank test: the two-sided p halved when the ranks lean the predicted way; Holm over the algos)."""
-    from dqn_patrol.analysis.stats import holm, wilcoxon_greater
+    from dqn_patrol.analysis.stats import wilcoxon_greater
 
     out: list[dict[str, Any]] = []
     for algo in ALGOS:
@@ -251,15 +219,13 @@ def p4(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
         out.append({"algo": algo, "n": len(fail), "median_go": float(np.median(go)),
                     "median_loiter": float(np.median(loiter)), "median_diff": float(np.median(d)),
                     "share_above": float((d > 0).mean()), "p": p, "p_opp": p_opp})  # fmt: skip
-    for x, a, b in zip(out, holm([x["p"] for x in out]), holm([x["p_opp"] for x in out]), strict=True):
-        x |= {"p_adj": a, "verdict": verdict(a, b) if x["n"] else "undecided (no failures)"}
-    return out
+    return judge(out)
 
 
 def p5(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
     """P5: at r < 1 at least 80% of failures are cycles on bonus cells (exact binomial test of the share > 0.8,
     with its one-sided 95% lower bound; Holm over the algos)."""
-    from dqn_patrol.analysis.stats import binomial_p, clopper_pearson, holm
+    from dqn_patrol.analysis.stats import binomial_p, clopper_pearson
 
     out: list[dict[str, Any]] = []
     for algo in ALGOS:
@@ -270,9 +236,7 @@ def p5(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
         p_opp = binomial_p(k, n, 0.8, "less") if n else 1.0
         kinds = {kind: sum(x["final_end"] == kind for x in fail) for kind in ("cycle", "collision", "step cap")}
         out.append({"algo": algo, "k": k, "n": n, "lower": lower, "p": p, "p_opp": p_opp, "kinds": kinds})
-    for x, a, b in zip(out, holm([x["p"] for x in out]), holm([x["p_opp"] for x in out]), strict=True):
-        x |= {"p_adj": a, "verdict": verdict(a, b) if x["n"] else "undecided (no failures)"}
-    return out
+    return judge(out)
 
 
 def tost_at_zero(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
@@ -424,6 +388,7 @@ def report_lines(
     design = Path(__file__).resolve().parent / "mechanism" / "design.md"
     changed = commit_of(design)
     tested = predictions(rows)
+    candidates = sorted(map(int, pilots[0]["completed"]))  # the pilot's candidate budgets
     registered = f"`{DESIGN_COMMIT}`" + (
         "" if changed.startswith(DESIGN_COMMIT) else f" (design.md changed since, at `{changed}`)"
     )
@@ -449,11 +414,11 @@ def report_lines(
         "dqn at mu = 0, seeds 1000..1019 (not in the analysis), one run to 120,000 env steps; the budget is the "
         "smallest candidate at which 18 of 20 greedy patrols there complete the loop.",
         "",
-        "| gamma | completed at 30k / 60k / 90k / 120k | budget | check |",
+        f"| gamma | completed at {' / '.join(f'{b // 1000:g}k' for b in candidates)} | budget | check |",
         "|---|---|---|---|",
     ]
     for p in pilots:
-        done = " / ".join(f"{p['completed'][str(b)]}" for b in sorted(map(int, p["completed"])))
+        done = " / ".join(f"{p['completed'][str(b)]}" for b in candidates)
         short = "" if p["reached"] else " (mu = 0 fell short of 90% there)"
         lines.append(f"| {p['gamma']:g} | {done} | {p['budget']:,}{short} | {p['check']} |")
     for gamma in GAMMAS:
@@ -594,7 +559,7 @@ def report(pilots: list[Pilot], jobs: list[Job], sweep: Path, out: Path, needed:
     """Measure every run, write runs.csv, pilot.json, boundary.png and mechanism.md to ``out``."""
     out.mkdir(parents=True, exist_ok=True)
     rows = measure_all(jobs, sweep)
-    write_runs(rows, out / "runs.csv")
+    write_rows(out / "runs.csv", COLUMNS, rows)
     pilot = [{"gamma": p.gamma, "completed": {str(b): k for b, k in p.completed.items()}, "budget": p.budget,
               "reached": p.reached, "check": p.check, "needed": needed} for p in pilots]  # fmt: skip
     (out / "pilot.json").write_text(json.dumps(pilot, indent=1) + "\n")
@@ -606,7 +571,7 @@ def report(pilots: list[Pilot], jobs: list[Job], sweep: Path, out: Path, needed:
 
 def render(out: Path, seeds: int) -> None:
     """mechanism.md and boundary.png from the committed files alone (runs.csv, pilot.json, wall.json)."""
-    rows = read_runs(out / "runs.csv")
+    rows = read_rows(out / "runs.csv")
     pilots = json.loads((out / "pilot.json").read_text())
     wall = json.loads((out / "wall.json").read_text())
     plot_boundary(rows, out / "boundary.png")

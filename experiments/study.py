@@ -644,30 +644,18 @@ RUN_COLUMNS = ("cell", "seed", "first_greedy_loop_learn_step", "greedy_loop_comp
 
 
 def write_runs(runs: dict[str, list[dict[str, Any]]], path: Path) -> None:
-    with path.open("w", newline="") as fh:
-        writer = csv.writer(fh, lineterminator="\n")
-        writer.writerow(RUN_COLUMNS)
-        for name, rs in runs.items():
-            for r in rs:
-                writer.writerow([name, *("" if r.get(k) is None else r[k] for k in RUN_COLUMNS[1:])])
+    from dqn_patrol.analysis.rows import write_rows
+
+    write_rows(path, RUN_COLUMNS, ({"cell": name, **r} for name, rs in runs.items() for r in rs))
 
 
 def read_runs(path: Path) -> dict[str, list[dict[str, Any]]]:
     """runs.csv back as each cell's runs, typed as metrics.json had them."""
-    ints = {"seed", "first_greedy_loop_learn_step", "total_training_steps", "env_steps"}
+    from dqn_patrol.analysis.rows import read_rows
+
     out: dict[str, list[dict[str, Any]]] = {}
-    with path.open(newline="") as fh:
-        for row in csv.DictReader(fh):
-            run: dict[str, Any] = {}
-            for k in RUN_COLUMNS[1:]:
-                v = row[k]
-                if v == "":
-                    run[k] = None
-                elif k == "greedy_loop_completed":
-                    run[k] = v == "True"
-                else:
-                    run[k] = int(v) if k in ints else float(v)
-            out.setdefault(row["cell"], []).append(run)
+    for row in read_rows(path):
+        out.setdefault(row.pop("cell"), []).append(row)
     return out
 
 

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from dqn_patrol import optimum
+from dqn_patrol.analysis.rows import read_rows
 from dqn_patrol.analysis.stats import binomial_p, clopper_pearson
 from dqn_patrol.patrol import greedy_patrol
 from experiments import mechanism as M
@@ -31,11 +32,11 @@ def test_q_errors_take_the_go_action_and_the_best_other_one_under_q_star():
 
 
 @pytest.mark.parametrize("gamma", [0.8, 0.9])
-def test_the_optimal_route_below_the_threshold_is_the_optimal_patrol(gamma):
+def test_the_optimal_patrol_keeps_each_state_it_visits_and_its_observation(gamma):
     env = tiny_env(gamma=gamma)
     model, sol = solved(env, 0.5 * (1 - gamma))
-    states, obs = R.optimal_route(env, model, sol)
     patrol = optimum.optimal_patrol(env, model, sol)
+    states, obs = patrol.states, patrol.observations
     assert patrol.completed
     assert len(states) == len(obs) == sum(s.steps for s in patrol.segments)
     assert len(set(states.tolist())) == len(states)
@@ -48,7 +49,7 @@ def test_the_optimal_route_below_the_threshold_is_the_optimal_patrol(gamma):
 def test_the_optimal_route_above_the_threshold_stops_at_its_cycle():
     env = tiny_env(gamma=0.9)
     model, sol = solved(env, 0.15)  # > 1 - gamma: the optimum loiters
-    states, _ = R.optimal_route(env, model, sol)
+    states = optimum.optimal_patrol(env, model, sol).states
     last = states[-1]
     assert int(model.next[sol.policy[last], last]) in states.tolist()  # the next move closes the cycle
     assert not model.reached[sol.policy[states], states].any()
@@ -126,7 +127,7 @@ def test_the_runner_end_to_end_on_a_tiny_budget_then_reads_instead_of_training(t
             "--pilot-needed", "0", "--sweep", str(tmp_path / "sweep")]  # fmt: skip
     M.main(args)
     report = tmp_path / "sweep" / "report"
-    rows = R.read_runs(report / "runs.csv")
+    rows = read_rows(report / "runs.csv")
     assert len(rows) == len(M.ALGOS) * len(M.RATIOS) * len(M.GAMMAS) * 2
     assert {x["budget"] for x in rows} == {1000}  # pilot-needed 0: the smallest candidate, checked by a short run
     assert (tmp_path / "sweep" / "check_gamma0.9_b1000").is_dir()

@@ -12,17 +12,18 @@ from __future__ import annotations
 
 import argparse
 import csv
+import dataclasses
 import json
 import math
 import sys
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import yaml
 
 from dqn_patrol.analysis.figures import save_figure
+from dqn_patrol.analysis.rows import read_rows, write_rows
 from dqn_patrol.analysis.stats import clopper_pearson, fisher_exact, holm
 
 PRESETS = ("dqn", "double", "dueling", "nstep", "per", "rainbow_lite", "rainbow")
@@ -75,25 +76,12 @@ RUN_FIELDS = ("algo", "seed", "completed", "steps_to_loop", "learn_steps", "fina
 
 def write_runs(runs: list[Run], path: Path) -> None:
     """``runs.csv``: one row per run, every value the table is computed from (the committed per-run data)."""
-    with path.open("w", newline="") as fh:
-        writer = csv.writer(fh, lineterminator="\n")
-        writer.writerow(RUN_FIELDS)
-        for r in runs:
-            writer.writerow(["" if getattr(r, k) is None else getattr(r, k) for k in RUN_FIELDS])
+    write_rows(path, RUN_FIELDS, (dataclasses.asdict(r) for r in runs))
 
 
 def read_runs(path: Path) -> list[Run]:
     """``runs.csv`` back as the runs it was written from."""
-
-    def num(text: str, kind: type) -> Any:
-        return None if text == "" else kind(text)
-
-    with path.open(newline="") as fh:
-        return [
-            Run(row["algo"], int(row["seed"]), row["completed"] == "True", num(row["steps_to_loop"], int),
-                int(row["learn_steps"]), num(row["final_loss"], float), num(row["seconds_per_step"], float))
-            for row in csv.DictReader(fh)
-        ]  # fmt: skip
+    return [Run(**row) for row in read_rows(path)]
 
 
 def censored_quantile(runs: list[Run], q: float) -> float | None:

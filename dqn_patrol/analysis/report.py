@@ -15,6 +15,7 @@ import numpy as np
 from dqn_patrol.analysis.claims import TO_LOOP, claims, loss_auc
 from dqn_patrol.analysis.jobs import LOSS_HORIZON, Job
 from dqn_patrol.analysis.paper import PAPER_HEADER, paper_cell
+from dqn_patrol.analysis.rows import typed
 from dqn_patrol.analysis.stats import bootstrap_mean, clopper_pearson, stratified_bootstrap_ci
 from dqn_patrol.analysis.sweep import relative
 from dqn_patrol.analysis.table import TABLE_METRICS, format_cell, summarise
@@ -52,26 +53,12 @@ def runs_csv(jobs: Sequence[Job], sweep: Path) -> str:
 RUN_COLUMNS = ("job", "status", "group", "variant", "seed", "overrides", "max_env_steps", "note")
 
 
-def _typed(text: str) -> Any:
-    """A runs.csv cell back as the value written: "" None, True/False bools, then ints, floats, else text."""
-    if text == "":
-        return None
-    if text in ("True", "False"):
-        return text == "True"
-    for kind in (int, float):
-        try:
-            return kind(text)
-        except ValueError:
-            pass
-    return text
-
-
 def jobs_from_runs_csv(text: str, sweep: Path) -> list[Job]:
     """The jobs of a ``runs.csv`` (as :func:`runs_csv` wrote it), each metric and derived value typed back: what
     every number of table2.md is computed from, so the committed runs.csv rebuilds the committed table2.md."""
     jobs = []
     for row in csv.DictReader(io.StringIO(text)):
-        values = {k: _typed(v) for k, v in row.items() if k not in RUN_COLUMNS}
+        values = {k: typed(v) for k, v in row.items() if k not in RUN_COLUMNS}
         finished = row["status"] == "finished"
         metrics = {k: v for k, v in values.items() if k not in DERIVED_COLUMNS} if finished else None
         if metrics is not None:  # metrics.json held only the keys it wrote: a blank cell is another run's key
@@ -81,10 +68,10 @@ def jobs_from_runs_csv(text: str, sweep: Path) -> list[Job]:
                 path=sweep / row["job"],
                 overrides=row["overrides"].split(),
                 variant=row["variant"] or None,
-                seed=_typed(row["seed"]),
+                seed=typed(row["seed"]),
                 metrics=metrics,
                 reason=row["note"],
-                max_env_steps=_typed(row["max_env_steps"]),
+                max_env_steps=typed(row["max_env_steps"]),
                 group=row["group"],
                 derived={k: values.get(k) for k in DERIVED_COLUMNS} if finished else {},
             )
