@@ -34,8 +34,9 @@ def main(argv: list[str] | None = None) -> None:
     if args.check is not None:
         check(args.check)
         return
-    if args.sweep is None:
-        parser.error("a sweep dir, or --check DIR")
+    if args.sweep is None:  # one line, as every bad input gets (argparse's own would add its usage text)
+        print("error: give a sweep dir, or --check DIR (python -m dqn_patrol.table2 --help)", file=sys.stderr)
+        sys.exit(2)
     try:
         jobs = aggregate(args.sweep, args.out, args.resamples, args.seed)
     except FileNotFoundError as err:

@@ -211,6 +211,8 @@ def test_check_rebuilds_a_table_and_refuses_one_its_runs_do_not_give(fake_sweep:
     (out / "table2.md").write_text(md.replace("| 2/3 [", "| 3/3 [", 1))
     res = cli("dqn_patrol.table2", "--check", str(out))
     assert res.returncode == 1 and res.stderr.count("\n") == 1 and "differs" in res.stderr
+    res = cli("dqn_patrol.table2")  # neither a sweep nor --check: one line naming both
+    assert res.returncode == 2 and res.stderr.count("\n") == 1 and "--check DIR" in res.stderr
 
 
 def test_a_bound_keeps_only_the_verdicts_it_allows():
