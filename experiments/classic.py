@@ -26,6 +26,7 @@ import os
 import platform
 import subprocess
 import sys
+import textwrap
 import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
@@ -218,19 +219,16 @@ def report(cells: list[Cell], seeds: int, runs: Path, out: Path, timing: dict[st
             f"RL Zoo: {peer.get('rl_zoo', 'n/a')} at {peer.get('rl_zoo_steps', 'n/a')} env steps; "
             f"CleanRL dqn.py: {peer.get('cleanrl', 'n/a')}. Solved at {threshold}.",
             "",
-            "| algo | seeds | best score IQM [95% CI] | median | solved | final score IQM [95% CI] | median | solved "
-            "| wall s |",
-            "|---|---|---|---|---|---|---|---|---|",
+            "| algo | seeds | best score IQM [95% CI] | median | solved | final score IQM [95% CI] | median | solved |",
+            "|---|---|---|---|---|---|---|---|",
         ]
         for cell in done:
             mine = [r for r in rows if r["preset"] == preset and r["algo"] == cell.algo]
             best = summarise([r["best_score"] for r in mine], threshold)
             final = summarise([r["final_score"] for r in mine], threshold)
-            wall = timing.get(f"{preset}/{cell.algo}")
             lines.append(
                 f"| {cell.algo} | {best['n']} | {_fmt(best)} | {best['median']:.1f} | {best['solved']}/{best['n']} "
-                f"| {_fmt(final)} | {final['median']:.1f} | {final['solved']}/{final['n']} "
-                f"| {'n/a' if wall is None else f'{wall:.0f}'} |"
+                f"| {_fmt(final)} | {final['median']:.1f} | {final['solved']}/{final['n']} |"
             )
             zoo = float(peer["rl_zoo"]) if peer.get("rl_zoo") else None
             if zoo is not None and best["ci"]:
@@ -247,22 +245,81 @@ def report(cells: list[Cell], seeds: int, runs: Path, out: Path, timing: dict[st
     lines += ["## Goal", "", *(goal_lines or ["- no cell with an interval yet"]), ""]
     if missing:
         lines += [f"Not run yet: {', '.join(missing)}.", ""]
-    total = sum(timing.values())
-    lines += [
-        "## Time",
-        "",
-        f"Cells trained: {len(timing)}; their wall seconds add up to {total:.0f} s ({total / 60:.1f} min), two cells",
-        "at a time on this machine (per cell in the tables above).",
-        "",
-        "![learning curves](curves.png)",
-        "",
-    ]
+    lines += [*time_section(cells, seeds, runs, rows, timing), "![learning curves](curves.png)", ""]
     fig = curves_figure(cells, seeds, runs, presets)
     if fig is not None:
         save_figure(fig, out / "curves.png")
     text = "\n".join(lines)
     (out / "classic.md").write_text(text)
     return text
+
+
+TARGET_MIN = 20.0  # the whole of make classic, on this 2-CPU machine
+
+
+def learning_steps(preset: str) -> int:
+    """A cell's batched learning steps, from its preset alone: the loop learns at every env step past
+    ``learn_start`` that ``learn_every`` divides, ``gradient_steps`` times (one stacked update for all seeds)."""
+    from omegaconf import OmegaConf
+
+    c = OmegaConf.load(ROOT / "conf" / "zoo" / f"{preset}.yaml")
+    a, t = c.agent, c.train
+    return int((t.max_env_steps // a.learn_every - a.learn_start // a.learn_every) * a.gradient_steps)
+
+
+def resumed(cell: Cell, runs: Path) -> bool:
+    """Whether the cell's training was continued from a checkpoint (its runner's wall then misses the earlier part)."""
+    log = cell.run_dir(runs) / "train.log"
+    return log.is_file() and "] resuming " in log.read_text()
+
+
+def time_section(
+    cells: list[Cell], seeds: int, runs: Path, rows: list[dict[str, Any]], timing: dict[str, float]
+) -> list[str]:
+    """Each trained cell's training seconds and its time per learning step, against the 20-minute target."""
+    lines = [
+        "## Time",
+        "",
+        f"Target: the whole of `make classic` ({len(cells)} cells) within {TARGET_MIN:g} min on this machine.",
+        "Training s: the cell's training loop (its seeds' charged seconds summed: every session of a resumed cell,",
+        "the periodic evaluations included, the final 2 x 100 scoring episodes not); wall s: the runner's, start-up",
+        "and scoring included, for a cell trained in one go. Both are measured on a shared machine, at times beside",
+        "other jobs: they are what the cells took, not the least they could take.",
+        "",
+        "| cell | learning steps | training s | ms per learning step | wall s |",
+        "|---|---|---|---|---|",
+    ]
+    trained, done, rates = 0.0, 0, []
+    for cell in cells:
+        key = f"{cell.preset}/{cell.algo}"
+        steps = learning_steps(cell.preset)
+        mine = [r for r in rows if r["preset"] == cell.preset and r["algo"] == cell.algo]
+        if len(mine) < seeds:
+            continue
+        charged = sum(float(r["operation_time_s"]) for r in mine)
+        trained, done = trained + charged, done + 1
+        rates.append(charged / steps)
+        wall = "n/a (resumed)" if resumed(cell, runs) or key not in timing else f"{timing[key]:.0f}"
+        lines.append(f"| {key} | {steps:,} | {charged:.0f} | {charged / steps * 1e3:.0f} | {wall} |")
+    if not done:
+        return [*lines, "", "No cell trained yet.", ""]
+    elapsed = trained / 2 / 60  # two cells at a time, one per CPU
+    total_steps = sum(learning_steps(c.preset) for c in cells)
+    floor = total_steps * min(rates) / 2 / 60
+    verdict = "met" if done == len(cells) and elapsed <= TARGET_MIN else "missed" if elapsed > TARGET_MIN else None
+    measured = (
+        f"Measured: {done} of {len(cells)} cells trained, their training loops {trained:.0f} s summed, about "
+        f"{elapsed:.1f} min elapsed two cells at a time ({elapsed / TARGET_MIN:.1f} times the target)"
+        + (f"; {len(cells) - done} cells still to run." if done < len(cells) else ".")
+    )
+    why = (
+        f"**Target {verdict or 'not decided yet'}.** The presets fix the learning steps (RL Zoo's `n_timesteps`, "
+        f"`train_freq` and `gradient_steps`): {total_steps:,} for these {len(cells)} cells, each one update of all "
+        f"{seeds} seeds' [256, 256] networks on their minibatches. At the fastest time per learning step measured "
+        f"here ({min(rates) * 1e3:.0f} ms, its env steps and evaluations included) they take about {floor:.0f} min "
+        "two cells at a time: a projection from these cells, not a measurement."
+    )
+    return [*lines, "", *textwrap.wrap(measured, 110), *textwrap.wrap(why, 110), ""]
 
 
 def curves_figure(cells: list[Cell], seeds: int, runs: Path, presets: list[str]) -> Any:

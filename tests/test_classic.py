@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from dqn_patrol.analysis.stats import iqm, stratified_bootstrap_ci
-from experiments.classic import Cell, main, read_peers, report
+from experiments.classic import Cell, learning_steps, main, read_peers, report
 
 BEST = [500.0, 480.0, 320.0, 500.0]
 FINAL = [200.0, 480.0, 100.0, 500.0]
@@ -22,6 +22,7 @@ def fake_runs(root, cell: Cell) -> None:
         d = cell.run_dir(root) / f"seed{s}"
         d.mkdir(parents=True)
         m = {"env_id": "CartPole-v1", "seed": s, "best_score": best, "final_score": final, "env_steps": 50000}
+        m["operation_time_s"] = 30.0 + s  # the seeds' charges sum to 126 s
         (d / "metrics.json").write_text(json.dumps(m))
         w = SummaryWriter(str(d))
         for x, v in ((2500, 20.0 + s), (5000, best)):
@@ -44,6 +45,31 @@ def test_the_report_computes_each_cell_from_its_runs(tmp_path):
         rows = list(csv.DictReader(f))
     assert [float(r["best_score"]) for r in rows] == BEST
     assert (tmp_path / "out" / "curves.png").stat().st_size > 0
+
+
+def test_the_time_section_sums_the_charges_against_the_target(tmp_path):
+    cell = Cell("cartpole", "dqn")
+    fake_runs(tmp_path / "runs", cell)
+    steps = learning_steps("cartpole")
+    text = report([cell, Cell("acrobot", "dqn")], 4, tmp_path / "runs", tmp_path / "out", {"cartpole/dqn": 140.0})
+    assert f"| cartpole/dqn | {steps:,} | 126 | {126 / steps * 1e3:.0f} | 140 |" in text
+    assert "1 of 2 cells trained, their training loops 126 s summed, about 1.1 min elapsed" in text
+    assert "**Target not decided yet.**" in text  # 1.1 min so far, a cell still to run
+    (cell.run_dir(tmp_path / "runs") / "train.log").write_text("[t] resuming /x at env step 31100\n")
+    text = report([cell], 4, tmp_path / "runs", tmp_path / "out", {"cartpole/dqn": 140.0})
+    assert "| 126 | " in text and "| n/a (resumed) |" in text  # the runner's wall misses the earlier session
+    assert "**Target met.**" in text
+
+
+def test_a_cells_learning_steps_follow_from_its_preset():
+    """The loop's count of learning steps, read off each preset, is what the committed runs took."""
+    from tests.conftest import ROOT
+
+    with (ROOT / "experiments/classic/runs.csv").open() as f:
+        taken = {r["preset"]: int(r["total_training_steps"]) for r in csv.DictReader(f)}
+    assert taken
+    for preset, steps in taken.items():
+        assert learning_steps(preset) == steps, preset
 
 
 def test_bad_arguments_are_one_line(capsys):
