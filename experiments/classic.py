@@ -217,7 +217,7 @@ def report(cells: list[Cell], seeds: int, runs: Path, out: Path, timing: dict[st
             f"## {env_id} (`zoo={preset}`)",
             "",
             f"RL Zoo: {peer.get('rl_zoo', 'n/a')} at {peer.get('rl_zoo_steps', 'n/a')} env steps; "
-            f"CleanRL dqn.py: {peer.get('cleanrl', 'n/a')}. Solved at {threshold}.",
+            f"CleanRL dqn.py: {peer.get('cleanrl') or 'no published figure'}. Solved at {threshold}.",
             "",
             "| algo | seeds | best score IQM [95% CI] | median | solved | final score IQM [95% CI] | median | solved |",
             "|---|---|---|---|---|---|---|---|",

@@ -15,13 +15,13 @@ BEST = [500.0, 480.0, 320.0, 500.0]
 FINAL = [200.0, 480.0, 100.0, 500.0]
 
 
-def fake_runs(root, cell: Cell) -> None:
+def fake_runs(root, cell: Cell, env_id: str = "CartPole-v1") -> None:
     from torch.utils.tensorboard import SummaryWriter
 
     for s, (best, final) in enumerate(zip(BEST, FINAL, strict=True)):
         d = cell.run_dir(root) / f"seed{s}"
         d.mkdir(parents=True)
-        m = {"env_id": "CartPole-v1", "seed": s, "best_score": best, "final_score": final, "env_steps": 50000}
+        m = {"env_id": env_id, "seed": s, "best_score": best, "final_score": final, "env_steps": 50000}
         m["operation_time_s"] = 30.0 + s  # the seeds' charges sum to 126 s
         (d / "metrics.json").write_text(json.dumps(m))
         w = SummaryWriter(str(d))
@@ -45,6 +45,13 @@ def test_the_report_computes_each_cell_from_its_runs(tmp_path):
         rows = list(csv.DictReader(f))
     assert [float(r["best_score"]) for r in rows] == BEST
     assert (tmp_path / "out" / "curves.png").stat().st_size > 0
+
+
+def test_an_env_without_a_cleanrl_figure_says_so(tmp_path):
+    cell = Cell("lunarlander", "dqn")
+    fake_runs(tmp_path / "runs", cell, "LunarLander-v3")
+    text = report([cell], 4, tmp_path / "runs", tmp_path / "out", {})
+    assert "CleanRL dqn.py: no published figure." in text
 
 
 def test_the_time_section_sums_the_charges_against_the_target(tmp_path):
