@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import functools
 import json
 import os
 import platform
@@ -151,6 +152,12 @@ def read_peers(path: Path = OUT / "peers.csv") -> dict[str, dict[str, Any]]:
         return {row["env_id"]: row for row in csv.DictReader(f)}
 
 
+def on_other(peer: dict[str, Any], env_id: str) -> str:
+    """`` (on LunarLander-v2)`` where RL Zoo's figure is for another version of the env than the one trained."""
+    theirs = peer.get("rl_zoo_env_id") or env_id
+    return "" if theirs == env_id else f" (on {theirs})"
+
+
 def solved_threshold(env_id: str) -> float | None:
     import gymnasium
 
@@ -216,7 +223,8 @@ def report(cells: list[Cell], seeds: int, runs: Path, out: Path, timing: dict[st
         lines += [
             f"## {env_id} (`zoo={preset}`)",
             "",
-            f"RL Zoo: {peer.get('rl_zoo', 'n/a')} at {peer.get('rl_zoo_steps', 'n/a')} env steps; "
+            f"RL Zoo{on_other(peer, env_id)}: {peer.get('rl_zoo', 'n/a')} at {peer.get('rl_zoo_steps', 'n/a')} env "
+            "steps; "
             f"CleanRL dqn.py: {peer.get('cleanrl') or 'no published figure'}. Solved at {threshold}.",
             "",
             "| algo | seeds | best score IQM [95% CI] | median | solved | final score IQM [95% CI] | median | solved |",
@@ -255,8 +263,10 @@ def report(cells: list[Cell], seeds: int, runs: Path, out: Path, timing: dict[st
 
 
 TARGET_MIN = 20.0  # the whole of make classic, on this 2-CPU machine
+AT_ONCE = 2  # cells at a time, one per CPU (the runner's default --jobs)
 
 
+@functools.cache
 def learning_steps(preset: str) -> int:
     """A cell's batched learning steps, from its preset alone: the loop learns at every env step past
     ``learn_start`` that ``learn_every`` divides, ``gradient_steps`` times (one stacked update for all seeds)."""
@@ -280,7 +290,8 @@ def time_section(
     lines = [
         "## Time",
         "",
-        f"Target: the whole of `make classic` ({len(cells)} cells) within {TARGET_MIN:g} min on this machine.",
+        f"Target: the whole of `make classic` ({len(PRESETS) * len(ALGOS)} cells, {SEEDS} seeds each) within "
+        f"{TARGET_MIN:g} min on this machine.",
         "Training s: the cell's training loop (its seeds' charged seconds summed: every session of a resumed cell,",
         "the periodic evaluations included, the final 2 x 100 scoring episodes not); wall s: the runner's, start-up",
         "and scoring included, for a cell trained in one go. Both are measured on a shared machine, at times beside",
@@ -289,37 +300,51 @@ def time_section(
         "| cell | learning steps | training s | ms per learning step | wall s |",
         "|---|---|---|---|---|",
     ]
-    trained, done, rates = 0.0, 0, []
+    trained: dict[Cell, float] = {}  # training seconds of each cell with all its seeds
+    rates: dict[str, list[float]] = {}  # seconds per learning step, by preset
     for cell in cells:
-        key = f"{cell.preset}/{cell.algo}"
-        steps = learning_steps(cell.preset)
         mine = [r for r in rows if r["preset"] == cell.preset and r["algo"] == cell.algo]
         if len(mine) < seeds:
             continue
-        charged = sum(float(r["operation_time_s"]) for r in mine)
-        trained, done = trained + charged, done + 1
-        rates.append(charged / steps)
-        wall = "n/a (resumed)" if resumed(cell, runs) or key not in timing else f"{timing[key]:.0f}"
-        lines.append(f"| {key} | {steps:,} | {charged:.0f} | {charged / steps * 1e3:.0f} | {wall} |")
-    if not done:
+        key, steps = f"{cell.preset}/{cell.algo}", learning_steps(cell.preset)
+        trained[cell] = sum(float(r["operation_time_s"]) for r in mine)
+        rates.setdefault(cell.preset, []).append(trained[cell] / steps)
+        wall = "n/a (resumed)" if resumed(cell, runs) else f"{timing[key]:.0f}" if key in timing else "n/a"
+        lines.append(f"| {key} | {steps:,} | {trained[cell]:.0f} | {trained[cell] / steps * 1e3:.0f} | {wall} |")
+    if not trained:
         return [*lines, "", "No cell trained yet.", ""]
-    elapsed = trained / 2 / 60  # two cells at a time, one per CPU
+    so_far = sum(trained.values()) / AT_ONCE / 60
+    every = [r for rs in rates.values() for r in rs]
+    left = [c for c in cells if c not in trained]
+    projected = (
+        so_far + sum(learning_steps(c.preset) * np.median(rates.get(c.preset, every)) for c in left) / 60 / AT_ONCE
+    )
     total_steps = sum(learning_steps(c.preset) for c in cells)
-    floor = total_steps * min(rates) / 2 / 60
-    verdict = "met" if done == len(cells) and elapsed <= TARGET_MIN else "missed" if elapsed > TARGET_MIN else None
+    fastest = min(every) * total_steps / AT_ONCE / 60
+    if not (seeds == SEEDS and {Cell(p, a) for p in PRESETS for a in ALGOS} <= set(cells)):
+        verdict = "not decided here (it is for the whole of make classic)"
+    elif so_far > TARGET_MIN:  # measured: the cells trained already took longer
+        verdict = "missed"
+    else:
+        verdict = "not decided yet" if left else "met"
+    spent = sum(trained.values())
     measured = (
-        f"Measured: {done} of {len(cells)} cells trained, their training loops {trained:.0f} s summed, about "
-        f"{elapsed:.1f} min elapsed two cells at a time ({elapsed / TARGET_MIN:.1f} times the target)"
-        + (f"; {len(cells) - done} cells still to run." if done < len(cells) else ".")
+        f"Trained: {len(trained)} of {len(cells)} cells; their training loops add up to {spent:.0f} s, about"
+        f" {so_far:.1f} min at {AT_ONCE} cells at a time ({so_far / TARGET_MIN:.1f} times the target)."
     )
+    if left:
+        measured += (
+            f" Projected for all {len(cells)}: about {projected:.0f} min, each cell not run yet at its preset's"
+            " median ms per learning step above (all trained cells' median where its preset has none)."
+        )
     why = (
-        f"**Target {verdict or 'not decided yet'}.** The presets fix the learning steps (RL Zoo's `n_timesteps`, "
-        f"`train_freq` and `gradient_steps`): {total_steps:,} for these {len(cells)} cells, each one update of all "
-        f"{seeds} seeds' [256, 256] networks on their minibatches. At the fastest time per learning step measured "
-        f"here ({min(rates) * 1e3:.0f} ms, its env steps and evaluations included) they take about {floor:.0f} min "
-        "two cells at a time: a projection from these cells, not a measurement."
+        f"**Target {verdict}.** A cell's time is its learning steps times the time per step. The presets fix the"
+        f" steps (RL Zoo's `n_timesteps`, `train_freq` and `gradient_steps`): {total_steps:,} for these"
+        f" {len(cells)} cells, each one update of all {seeds} seeds' [256, 256] networks on their minibatches. Even"
+        f" at the fastest time per step measured here ({min(every) * 1e3:.0f} ms, its env steps and evaluations"
+        f" included) they would take about {fastest:.0f} min at {AT_ONCE} cells at a time."
     )
-    return [*lines, "", *textwrap.wrap(measured, 110), *textwrap.wrap(why, 110), ""]
+    return [*lines, "", *textwrap.wrap(measured, 110), "", *textwrap.wrap(why, 110), ""]
 
 
 def curves_figure(cells: list[Cell], seeds: int, runs: Path, presets: list[str]) -> Any:

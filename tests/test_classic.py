@@ -15,14 +15,14 @@ BEST = [500.0, 480.0, 320.0, 500.0]
 FINAL = [200.0, 480.0, 100.0, 500.0]
 
 
-def fake_runs(root, cell: Cell, env_id: str = "CartPole-v1") -> None:
+def fake_runs(root, cell: Cell, env_id: str = "CartPole-v1", charge: float = 30.0) -> None:
     from torch.utils.tensorboard import SummaryWriter
 
     for s, (best, final) in enumerate(zip(BEST, FINAL, strict=True)):
         d = cell.run_dir(root) / f"seed{s}"
         d.mkdir(parents=True)
         m = {"env_id": env_id, "seed": s, "best_score": best, "final_score": final, "env_steps": 50000}
-        m["operation_time_s"] = 30.0 + s  # the seeds' charges sum to 126 s
+        m["operation_time_s"] = charge + s  # at the default, the seeds' charges sum to 126 s
         (d / "metrics.json").write_text(json.dumps(m))
         w = SummaryWriter(str(d))
         for x, v in ((2500, 20.0 + s), (5000, best)):
@@ -52,20 +52,40 @@ def test_an_env_without_a_cleanrl_figure_says_so(tmp_path):
     fake_runs(tmp_path / "runs", cell, "LunarLander-v3")
     text = report([cell], 4, tmp_path / "runs", tmp_path / "out", {})
     assert "CleanRL dqn.py: no published figure." in text
+    assert f"RL Zoo (on LunarLander-v2): {read_peers()['LunarLander-v3']['rl_zoo']} at" in text  # Gymnasium 1.x: v3
 
 
-def test_the_time_section_sums_the_charges_against_the_target(tmp_path):
+def test_the_time_section_sums_the_charges_and_projects_the_rest(tmp_path):
     cell = Cell("cartpole", "dqn")
     fake_runs(tmp_path / "runs", cell)
     steps = learning_steps("cartpole")
-    text = report([cell, Cell("acrobot", "dqn")], 4, tmp_path / "runs", tmp_path / "out", {"cartpole/dqn": 140.0})
+    text = " ".join(
+        report([cell, Cell("acrobot", "dqn")], 4, tmp_path / "runs", tmp_path / "out", {"cartpole/dqn": 140.0}).split()
+    )
     assert f"| cartpole/dqn | {steps:,} | 126 | {126 / steps * 1e3:.0f} | 140 |" in text
-    assert "1 of 2 cells trained, their training loops 126 s summed, about 1.1 min elapsed" in text
-    assert "**Target not decided yet.**" in text  # 1.1 min so far, a cell still to run
+    assert "Trained: 1 of 2 cells; their training loops add up to 126 s, about 1.1 min at 2 cells at a time" in text
+    projected = (126 + learning_steps("acrobot") * 126 / steps) / 2 / 60  # acrobot at the one rate measured
+    assert f"Projected for all 2: about {projected:.0f} min" in text
+    assert "**Target not decided here" in text  # 4 seeds and 2 cells are not the whole of make classic
     (cell.run_dir(tmp_path / "runs") / "train.log").write_text("[t] resuming /x at env step 31100\n")
     text = report([cell], 4, tmp_path / "runs", tmp_path / "out", {"cartpole/dqn": 140.0})
     assert "| 126 | " in text and "| n/a (resumed) |" in text  # the runner's wall misses the earlier session
-    assert "**Target met.**" in text
+    text = report([Cell("cartpole", "rainbow")], 4, tmp_path / "runs", tmp_path / "out", {})
+    assert "No cell trained yet." in text
+
+
+@pytest.mark.parametrize(("charge", "verdict"), [(30.0, "met"), (700.0, "missed")])
+def test_the_verdict_is_for_the_whole_grid_at_its_seeds(tmp_path, monkeypatch, charge, verdict):
+    import experiments.classic as classic
+
+    monkeypatch.setattr(classic, "SEEDS", 4)
+    monkeypatch.setattr(classic, "PRESETS", ("cartpole",))
+    monkeypatch.setattr(classic, "ALGOS", ("dqn",))
+    cell = Cell("cartpole", "dqn")
+    fake_runs(tmp_path / "runs", cell, charge=charge)  # 126 s: 1.1 min; 2806 s: 23.4 min at 2 cells at a time
+    text = report([cell], 4, tmp_path / "runs", tmp_path / "out", {})
+    assert f"**Target {verdict}.**" in text
+    assert "| n/a |" in text  # not resumed, no wall on record
 
 
 def test_a_cells_learning_steps_follow_from_its_preset():
@@ -104,3 +124,29 @@ def test_the_readmes_figures_against_others_are_the_reports():
             if number in ("2", "0"):  # "2x", "mu = 0": words, not figures
                 continue
             assert number in text, f"{number} of the README is not in {report.group(1)}"
+
+
+def test_the_readmes_classic_table_is_the_reports():
+    """Each row of the README's classic table is its cell's row of classic.md (best and final IQM with their
+    solved seeds) with the env's peers.csv figures, and every cell of the report has its row."""
+    from tests.conftest import ROOT
+
+    readme = (ROOT / "README.md").read_text()
+    bullet = readme.split("- **Classic control, beside RL Zoo and CleanRL**", 1)[1].split("\n- ", 1)[0]
+    table = [line.strip() for line in bullet.splitlines() if line.strip().startswith("|")][2:]
+    report = (ROOT / "experiments/classic/classic.md").read_text()
+    peers = read_peers()
+    shown = set()
+    for line in table:
+        env, algo, best, best_solved, final, final_solved, zoo, cleanrl = (
+            c.strip() for c in line.strip("|").split("|")
+        )
+        section = report.split(f"## {env} (", 1)[1].split("\n## ", 1)[0]
+        row = next(r for r in section.splitlines() if r.startswith(f"| {algo} | "))
+        cells = [c.strip() for c in row.strip("|").split("|")]
+        assert (best, best_solved, final, final_solved) == (cells[2], cells[4], cells[5], cells[7]), line
+        assert (zoo, cleanrl) == (peers[env]["rl_zoo"], peers[env]["cleanrl"] or "none"), line
+        shown.add((env, algo))
+    with (ROOT / "experiments/classic/runs.csv").open() as f:
+        reported = {(r["env_id"], r["algo"]) for r in csv.DictReader(f)}
+    assert shown == reported
