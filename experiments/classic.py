@@ -152,6 +152,35 @@ def read_peers(path: Path = OUT / "peers.csv") -> dict[str, dict[str, Any]]:
         return {row["env_id"]: row for row in csv.DictReader(f)}
 
 
+PARTS = {  # conf/algo's switches, as the goal's reason names them
+    "double": "Double DQN",
+    "dueling": "dueling heads",
+    "n_step": "{}-step returns",
+    "prioritized": "prioritized replay",
+    "distributional": "C51",
+    "noisy": "NoisyNet",
+}
+
+
+def is_on(value: Any) -> bool:
+    """A switch that is set: True, a method's name, or an n-step length above one (1 is plain DQN's target)."""
+    return value is True or isinstance(value, str) or (type(value) is int and value > 1)
+
+
+def why_missed(algo: str) -> str:
+    """What is known of a missed goal: RL Zoo tuned its settings for DQN; another algo's parts run on them untuned."""
+    if algo == "dqn":
+        return "not explained here: these are RL Zoo's settings for this very algorithm"
+    from omegaconf import OmegaConf
+
+    agent = OmegaConf.load(ROOT / "conf" / "algo" / f"{algo}.yaml").agent
+    on = [PARTS[k].format(agent[k]) for k in PARTS if is_on(agent.get(k))]
+    return (
+        f"RL Zoo tuned these settings for DQN; {algo} adds {', '.join(on)} on them untuned; which part costs "
+        "the gap is not measured here"
+    )
+
+
 def on_other(peer: dict[str, Any], env_id: str) -> str:
     """`` (on LunarLander-v2)`` where RL Zoo's figure is for another version of the env than the one trained."""
     theirs = peer.get("rl_zoo_env_id") or env_id
@@ -241,7 +270,7 @@ def report(cells: list[Cell], seeds: int, runs: Path, out: Path, timing: dict[st
             zoo = float(peer["rl_zoo"]) if peer.get("rl_zoo") else None
             if zoo is not None and best["ci"]:
                 met = best["ci"][1] >= zoo
-                gap = "" if met else f", short by {zoo - best['ci'][1]:.1f}"
+                gap = "" if met else f", short by {zoo - best['ci'][1]:.1f} ({why_missed(cell.algo)})"
                 goal_lines.append(
                     f"- {env_id}, {cell.algo}: best IQM interval [{best['ci'][0]:.1f}, {best['ci'][1]:.1f}] "
                     f"against RL Zoo's {zoo:g}: {'met' if met else 'missed'}{gap}"

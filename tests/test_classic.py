@@ -15,10 +15,10 @@ BEST = [500.0, 480.0, 320.0, 500.0]
 FINAL = [200.0, 480.0, 100.0, 500.0]
 
 
-def fake_runs(root, cell: Cell, env_id: str = "CartPole-v1", charge: float = 30.0) -> None:
+def fake_runs(root, cell: Cell, env_id: str = "CartPole-v1", charge: float = 30.0, bests=BEST) -> None:
     from torch.utils.tensorboard import SummaryWriter
 
-    for s, (best, final) in enumerate(zip(BEST, FINAL, strict=True)):
+    for s, (best, final) in enumerate(zip(bests, FINAL, strict=True)):
         d = cell.run_dir(root) / f"seed{s}"
         d.mkdir(parents=True)
         m = {"env_id": env_id, "seed": s, "best_score": best, "final_score": final, "env_steps": 50000}
@@ -45,6 +45,16 @@ def test_the_report_computes_each_cell_from_its_runs(tmp_path):
         rows = list(csv.DictReader(f))
     assert [float(r["best_score"]) for r in rows] == BEST
     assert (tmp_path / "out" / "curves.png").stat().st_size > 0
+
+
+def test_a_missed_goal_says_by_how_much_and_what_is_known_of_why(tmp_path):
+    cell = Cell("cartpole", "rainbow_lite")
+    fake_runs(tmp_path / "runs", cell, bests=[400.0, 410.0, 420.0, 430.0])
+    text = report([cell], 4, tmp_path / "runs", tmp_path / "out", {})
+    _, ci = stratified_bootstrap_ci([np.array([400.0, 410.0, 420.0, 430.0])], iqm)
+    assert ci is not None
+    assert f"missed, short by {500.0 - ci[1]:.1f} (RL Zoo tuned these settings for DQN; rainbow_lite adds" in text
+    assert "Double DQN, dueling heads, 3-step returns, prioritized replay on them untuned" in " ".join(text.split())
 
 
 def test_an_env_without_a_cleanrl_figure_says_so(tmp_path):
