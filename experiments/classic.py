@@ -162,6 +162,18 @@ PARTS = {  # conf/algo's switches, as the goal's reason names them
 }
 
 
+def first_top_kept(runs: list[dict[str, Any]], final: dict[str, Any]) -> str:
+    """Why the final weights can reach a figure the best ones miss: train.keep_best keeps the first evaluation at
+    the top score (a later one must beat it), so where the evaluations saturate, the earliest such weights are kept."""
+    top = max(r["best_eval_score"] for r in runs)
+    at_top = [r["best_eval_env_step"] for r in runs if r["best_eval_score"] == top]
+    return (
+        f"; the final weights' interval [{final['ci'][0]:.1f}, {final['ci'][1]:.1f}] does reach it: "
+        f"the best weights are the first evaluation at the top score {top:g} in {len(at_top)}/{len(runs)} seeds "
+        f"(env steps {min(at_top):,} to {max(at_top):,}; a later evaluation must beat it to be kept)"
+    )
+
+
 def is_on(value: Any) -> bool:
     """A switch that is set: True, a method's name, or an n-step length above one (1 is plain DQN's target)."""
     return value is True or isinstance(value, str) or (type(value) is int and value > 1)
@@ -271,6 +283,8 @@ def report(cells: list[Cell], seeds: int, runs: Path, out: Path, timing: dict[st
             if zoo is not None and best["ci"]:
                 met = best["ci"][1] >= zoo
                 gap = "" if met else f", short by {zoo - best['ci'][1]:.1f} ({why_missed(cell.algo)})"
+                if not met and final["ci"] and final["ci"][1] >= zoo:
+                    gap += first_top_kept(mine, final)
                 goal_lines.append(
                     f"- {env_id}, {cell.algo}: best IQM interval [{best['ci'][0]:.1f}, {best['ci'][1]:.1f}] "
                     f"against RL Zoo's {zoo:g}: {'met' if met else 'missed'}{gap}"

@@ -23,6 +23,7 @@ def fake_runs(root, cell: Cell, env_id: str = "CartPole-v1", charge: float = 30.
         d.mkdir(parents=True)
         m = {"env_id": env_id, "seed": s, "best_score": best, "final_score": final, "env_steps": 50000}
         m["operation_time_s"] = charge + s  # at the default, the seeds' charges sum to 126 s
+        m["best_eval_score"], m["best_eval_env_step"] = 500.0, 2500 * (s + 1)
         (d / "metrics.json").write_text(json.dumps(m))
         w = SummaryWriter(str(d))
         for x, v in ((2500, 20.0 + s), (5000, best)):
@@ -55,6 +56,17 @@ def test_a_missed_goal_says_by_how_much_and_what_is_known_of_why(tmp_path):
     assert ci is not None
     assert f"missed, short by {500.0 - ci[1]:.1f} (RL Zoo tuned these settings for DQN; rainbow_lite adds" in text
     assert "Double DQN, dueling heads, 3-step returns, prioritized replay on them untuned" in " ".join(text.split())
+
+
+def test_a_miss_the_final_weights_reach_names_the_first_top_evaluation_kept(tmp_path):
+    cell = Cell("cartpole", "rainbow")
+    fake_runs(tmp_path / "runs", cell, bests=[400.0, 410.0, 420.0, 430.0])
+    for s in range(4):  # the final weights at the cap
+        path = cell.run_dir(tmp_path / "runs") / f"seed{s}" / "metrics.json"
+        path.write_text(json.dumps({**json.loads(path.read_text()), "final_score": 500.0}))
+    text = " ".join(report([cell], 4, tmp_path / "runs", tmp_path / "out", {}).split())
+    assert "the final weights' interval [500.0, 500.0] does reach it" in text
+    assert "the first evaluation at the top score 500 in 4/4 seeds (env steps 2,500 to 10,000;" in text
 
 
 def test_an_env_without_a_cleanrl_figure_says_so(tmp_path):
