@@ -310,13 +310,17 @@ AT_ONCE = 2  # cells at a time, one per CPU (the runner's default --jobs)
 
 
 @functools.cache
+def preset_file(preset: str) -> Any:
+    """The settings ``conf/zoo/<preset>.yaml`` sets (every preset sets those the time section reads)."""
+    from omegaconf import OmegaConf
+
+    return OmegaConf.load(ROOT / "conf" / "zoo" / f"{preset}.yaml")
+
+
 def learning_steps(preset: str) -> int:
     """A cell's batched learning steps, from its preset alone: the loop learns at every env step past
     ``learn_start`` that ``learn_every`` divides, ``gradient_steps`` times (one stacked update for all seeds)."""
-    from omegaconf import OmegaConf
-
-    c = OmegaConf.load(ROOT / "conf" / "zoo" / f"{preset}.yaml")
-    a, t = c.agent, c.train
+    a, t = preset_file(preset).agent, preset_file(preset).train
     return int((t.max_env_steps // a.learn_every - a.learn_start // a.learn_every) * a.gradient_steps)
 
 
@@ -364,6 +368,7 @@ def time_section(
     )
     total_steps = sum(learning_steps(c.preset) for c in cells)
     fastest = min(every) * total_steps / AT_ONCE / 60
+    widths = " or ".join(sorted({str(list(preset_file(c.preset).agent.hidden)) for c in cells}))
     if not (seeds == SEEDS and {Cell(p, a) for p in PRESETS for a in ALGOS} <= set(cells)):
         verdict = "not decided here (it is for the whole of make classic)"
     elif so_far > TARGET_MIN:  # measured: the cells trained already took longer
@@ -383,7 +388,7 @@ def time_section(
     why = (
         f"**Target {verdict}.** A cell's time is its learning steps times the time per step. The presets fix the"
         f" steps (RL Zoo's `n_timesteps`, `train_freq` and `gradient_steps`): {total_steps:,} for these"
-        f" {len(cells)} cells, each one update of all {seeds} seeds' [256, 256] networks on their minibatches. Even"
+        f" {len(cells)} cells, each one update of all {seeds} seeds' {widths} networks on their minibatches. Even"
         f" at the fastest time per step measured here ({min(every) * 1e3:.0f} ms, its env steps and evaluations"
         f" included) they would take about {fastest:.0f} min at {AT_ONCE} cells at a time."
     )
