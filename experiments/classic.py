@@ -348,14 +348,14 @@ def time_section(
         "|---|---|---|---|---|",
     ]
     trained: dict[Cell, float] = {}  # training seconds of each cell with all its seeds
-    rates: dict[str, list[float]] = {}  # seconds per learning step, by preset
+    rates: dict[str, list[float]] = {}  # seconds per learning step, by algo (its network sets the cost of a step)
     for cell in cells:
         mine = [r for r in rows if r["preset"] == cell.preset and r["algo"] == cell.algo]
         if len(mine) < seeds:
             continue
         key, steps = f"{cell.preset}/{cell.algo}", learning_steps(cell.preset)
         trained[cell] = sum(float(r["operation_time_s"]) for r in mine)
-        rates.setdefault(cell.preset, []).append(trained[cell] / steps)
+        rates.setdefault(cell.algo, []).append(trained[cell] / steps)
         wall = "n/a (resumed)" if resumed(cell, runs) else f"{timing[key]:.0f}" if key in timing else "n/a"
         lines.append(f"| {key} | {steps:,} | {trained[cell]:.0f} | {trained[cell] / steps * 1e3:.0f} | {wall} |")
     if not trained:
@@ -364,7 +364,7 @@ def time_section(
     every = [r for rs in rates.values() for r in rs]
     left = [c for c in cells if c not in trained]
     projected = (
-        so_far + sum(learning_steps(c.preset) * np.median(rates.get(c.preset, every)) for c in left) / 60 / AT_ONCE
+        so_far + sum(learning_steps(c.preset) * np.median(rates.get(c.algo, every)) for c in left) / 60 / AT_ONCE
     )
     total_steps = sum(learning_steps(c.preset) for c in cells)
     fastest = min(every) * total_steps / AT_ONCE / 60
@@ -382,8 +382,8 @@ def time_section(
     )
     if left:
         measured += (
-            f" Projected for all {len(cells)}: about {projected:.0f} min, each cell not run yet at its preset's"
-            " median ms per learning step above (all trained cells' median where its preset has none)."
+            f" Projected for all {len(cells)}: about {projected:.0f} min, each cell not run yet at its algo's"
+            " median ms per learning step above (all trained cells' median where its algo has none)."
         )
     why = (
         f"**Target {verdict}.** A cell's time is its learning steps times the time per step. The presets fix the"

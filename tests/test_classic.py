@@ -94,6 +94,12 @@ def test_the_time_section_sums_the_charges_and_projects_the_rest(tmp_path):
     assert "| 126 | " in text and "| n/a (resumed) |" in text  # the runner's wall misses the earlier session
     text = report([Cell("cartpole", "rainbow")], 4, tmp_path / "runs", tmp_path / "out", {})
     assert "No cell trained yet." in text
+    # a cell not run yet goes at its algo's rate, not its preset's: acrobot/rainbow at cartpole/rainbow's
+    fake_runs(tmp_path / "runs", Cell("cartpole", "rainbow"), charge=93.0)  # its seeds' charges: 378 s
+    cells = [cell, Cell("cartpole", "rainbow"), Cell("acrobot", "rainbow")]
+    text = " ".join(report(cells, 4, tmp_path / "runs", tmp_path / "out", {}).split())
+    projected = (126 + 378 + learning_steps("acrobot") * 378 / steps) / 2 / 60
+    assert f"Projected for all 3: about {projected:.0f} min, each cell not run yet at its algo's" in text
 
 
 @pytest.mark.parametrize(("charge", "verdict"), [(30.0, "met"), (700.0, "missed")])
