@@ -382,11 +382,16 @@ def test_noisy_acting_reads_the_weights_and_noise_as_they_are_now():
             return ours.q_from(ours.network(ours.views, torch.from_numpy(obs), ours.noise))
 
     def check() -> None:
-        for _ in range(2):  # built, then read from the cache
-            assert torch.equal(ours.q(obs), fresh())
+        assert torch.equal(ours.q(obs), fresh())  # built again
+        built = ours._acting
+        assert torch.equal(ours.q(obs), fresh()) and ours._acting is built  # then read from the cache
 
     check()
     ours.learn(random_batch(3))
+    check()
+    ours.noise = torch.randn_like(ours.noise)  # another noise tensor at the same version count
+    check()
+    ours.noise[1].neg_()  # the noise alone, in place
     check()
     ours.load_agent_state(1, other.agent_state(2))  # a resumed row: its parameters and its noise
     check()

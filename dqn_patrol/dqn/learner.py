@@ -175,8 +175,10 @@ class Learner:
 
         Between two learning periods every env step acts on the same weights; a noisy layer's W = mu + sigma * eps
         costs as much to build as a forward pass on one observation, so it is built once for all of them. Any
-        in-place write to the parameters or the noise (an optimizer step, a resumed row) bumps torch's version
-        counter of that tensor, which is what the stamp compares."""
+        in-place torch write to the parameters or the noise (an optimizer step, a resumed row) bumps torch's
+        version counter of that tensor, which is what the stamp compares; a write through ``.data`` or a numpy
+        view would not, and nothing writes them so (the numpy path's views exist only for dense networks, whose
+        cached (W, b) are views of the parameters themselves)."""
         stamp = (self.params._version, None if self.noise is None else self.noise._version)
         c = self._acting
         if c is None or c[0] is not self.params or c[1] is not self.noise or c[2] != stamp:
@@ -319,6 +321,7 @@ class Learner:
         self.layout = Layout(self.layout.entries, len(rows))
         self.params, self.target, self.grads = self.params[index], self.target[index], self.grads[index]
         self.optimizer.keep(index)
+        self._acting = None  # the dropped agents' weights need not stay alive until the next act
         if self.noise is not None and self.target_noise is not None:
             self.noise, self.target_noise = self.noise[list(rows)], self.target_noise[list(rows)]
             self.noise_rngs = [self.noise_rngs[r] for r in rows]

@@ -176,7 +176,8 @@ class Network:
 
     def weights(self, p: Params, noise: torch.Tensor | None = None) -> Weights:
         """Each part's (W, b) for parameters ``p`` and ``noise`` (K, noise_size), or None (the noisy layers' means).
-        Built once, they serve every forward pass until the parameters or the noise change."""
+        A dense part's are views of ``p``; a noisy part's W = mu + sigma * eps is a new tensor, valid until the
+        parameters or the noise change."""
         out, start = [], 0
         for part in self.parts:  # each noisy part's slice of the agent's noise sample
             n = None if noise is None or not part.noise_size else noise[:, start : start + part.noise_size]

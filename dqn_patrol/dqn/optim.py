@@ -3,8 +3,8 @@
 Every parameter of every agent lives in one flat float32 tensor (see :class:`dqn_patrol.dqn.network.Layout`), so
 one step of any of these optimizers is a handful of whole-buffer in-place operations, whatever the number of
 layers or agents, on any device; both learning paths step it (the numpy path's arrays are views of the tensor).
-The operations are the kernels ``torch.optim`` runs, so the updates are torch.optim's bit for bit
-(tests/test_optim.py).
+The operations are the kernels ``torch.optim`` runs (and clamps that change no value, each said where it is),
+so the updates are torch.optim's bit for bit (tests/test_optim.py).
 Each update is elementwise: entry i moves by a function of its own gradient and its own state only, with one
 step count for all, which is what keeps K agents stacked in one buffer independent (batched training).
 
@@ -61,6 +61,7 @@ class Optimizer:
     def keep(self, index: torch.Tensor) -> None:
         """Keep only the entries at flat ``index`` (the parameters of the agents that go on training)."""
         self.state = {key: buf[index] for key, buf in self.state.items()}
+        self._work = torch.empty(0, device=self._work.device)
 
 
 class SGD(Optimizer):
