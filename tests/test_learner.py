@@ -129,15 +129,14 @@ def test_a_noisy_layer_is_its_means_plus_factorised_noise():
     p = {name: t[None].clone() for (name, _), t in zip(layer.params(), layer.init(g), strict=True)}
     assert torch.equal(p["n.weight_sigma"], torch.full((1, 4, 3), 0.25))  # sigma_0 / sqrt(fan_in)
     p["n.weight_sigma"].uniform_(0, 1, generator=g)
+    x = torch.randn(1, 2, 4, generator=g)
     noise = torch.randn(1, 7, generator=g)
-    w_mu, b_mu = layer.weights(p, None)
-    assert w_mu is p["n.weight_mu"] and b_mu is p["n.bias_mu"]  # no noise: the means themselves
+    means = torch.bmm(x, p["n.weight_mu"]) + p["n.bias_mu"]
+    assert torch.equal(layer(p, x, None), means)
     f = noise.sign() * noise.abs().sqrt()
     w = p["n.weight_mu"][0] + p["n.weight_sigma"][0] * torch.outer(f[0, :4], f[0, 4:])
     b = p["n.bias_mu"][0] + p["n.bias_sigma"][0] * f[0, 4:]
-    w_noisy, b_noisy = layer.weights(p, noise)
-    torch.testing.assert_close(w_noisy[0], w)
-    torch.testing.assert_close(b_noisy[0], b)
+    torch.testing.assert_close(layer(p, x, noise)[0], x[0] @ w + b)
 
 
 def test_c51s_projection_by_hand():
@@ -368,35 +367,3 @@ def test_noisy_acting_uses_the_noise_and_greedy_patrols_the_means():
     before = ours.noise.clone()
     ours.learn(random_batch(1))
     assert not torch.equal(before, ours.noise)  # resampled at the learning step
-
-
-def test_noisy_acting_reads_the_weights_and_noise_as_they_are_now():
-    """Acting builds a noisy layer's W = mu + sigma * eps once per parameter and noise state: after a learning
-    step, a loaded row, ``set_weights`` or ``keep`` its Q values are those of a fresh forward pass."""
-    cfg = agent_cfg(**TORCH_ONLY["rainbow"], optimizer="adam")
-    ours, other = learner(cfg, k=3), learner(cfg, k=3, seed=7)
-    obs = np.random.default_rng(1).normal(size=(3, 4, OBS)).astype(np.float32)
-
-    def fresh() -> torch.Tensor:
-        with torch.no_grad():
-            return ours.q_from(ours.network(ours.views, torch.from_numpy(obs), ours.noise))
-
-    def check() -> None:
-        assert torch.equal(ours.q(obs), fresh())  # built again
-        built = ours._acting
-        assert torch.equal(ours.q(obs), fresh()) and ours._acting is built  # then read from the cache
-
-    check()
-    ours.learn(random_batch(3))
-    check()
-    ours.noise = torch.randn_like(ours.noise)  # another noise tensor at the same version count
-    check()
-    ours.noise[1].neg_()  # the noise alone, in place
-    check()
-    ours.load_agent_state(1, other.agent_state(2))  # a resumed row: its parameters and its noise
-    check()
-    ours.set_weights(0, other.weights(0))
-    check()
-    ours.keep([2, 0])
-    obs = obs[[2, 0]]
-    check()

@@ -30,7 +30,7 @@ import torch
 
 from dqn_patrol.config import AgentConfig
 from dqn_patrol.dqn.losses import cross_entropy_torch, td_loss, td_loss_torch
-from dqn_patrol.dqn.network import Layout, Network, Params, Weights, backward, forward, greedy_actions, q_values
+from dqn_patrol.dqn.network import Layout, Network, Params, backward, forward, greedy_actions, q_values
 from dqn_patrol.dqn.optim import make_optimizer
 from dqn_patrol.dqn.replay import Batch
 from dqn_patrol.dqn.targets import (
@@ -145,7 +145,6 @@ class Learner:
         self.target_noise = self._draw_noise()
         self._bind()
         self.learn_steps = 0
-        self._acting: tuple[Any, ...] | None = None  # see _acting_weights
 
     def _bind(self) -> None:
         self.views, self.target_views = self.layout.views(self.params), self.layout.views(self.target)
@@ -170,27 +169,11 @@ class Learner:
 
     # ------------------------------------------------------------------------------------------ acting
 
-    def _acting_weights(self) -> Weights:
-        """Eval_net's (W, b) under its current noise, built again only once the parameters or the noise changed.
-
-        Between two learning periods every env step acts on the same weights; a noisy layer's W = mu + sigma * eps
-        costs as much to build as a forward pass on one observation, so it is built once for all of them. Any
-        in-place torch write to the parameters or the noise (an optimizer step, a resumed row) bumps torch's
-        version counter of that tensor, which is what the stamp compares; a write through ``.data`` or a numpy
-        view would not, and nothing writes them so (the numpy path's views exist only for dense networks, whose
-        cached (W, b) are views of the parameters themselves)."""
-        stamp = (self.params._version, None if self.noise is None else self.noise._version)
-        c = self._acting
-        if c is None or c[0] is not self.params or c[1] is not self.noise or c[2] != stamp:
-            with torch.no_grad():
-                c = self._acting = (self.params, self.noise, stamp, self.network.weights(self.views, self.noise))
-        return c[3]
-
     def q(self, obs: np.ndarray, noisy: bool = True) -> torch.Tensor:
         """Q(s, a; theta_k) of each agent's own observations (torch path): ``obs`` (K, M, obs_dim) -> (K, M, A)."""
         with torch.no_grad():
-            layers = self._acting_weights() if noisy else self.network.weights(self.views)
-            return self.q_from(self.network.apply(layers, self._t(obs)))
+            out = self.network(self.views, self._t(obs), self.noise if noisy else None)
+            return self.q_from(out)
 
     def q_from(self, out: torch.Tensor) -> torch.Tensor:
         """Q from the head's output: the value itself, or the mean of C51's distribution sum_i z_i p_i."""
@@ -257,15 +240,11 @@ class Learner:
         obs, actions, rewards, next_obs, terminated, discounts = (self._t(x) for x in batch)
         with torch.no_grad():
             next_out = net(self.target_views, next_obs, self.target_noise)  # Target_net
+            online = self.q_from(net(self.views, next_obs, self.noise)) if a.double else None
         # Each parameter a leaf of its own (a view of the flat buffer): the gradient of the flat buffer itself
         # would cost a full-size zero fill and sum per parameter.
         theta = {name: v.detach().requires_grad_() for name, v in self.views.items()}
-        layers = net.weights(theta, self.noise)  # Eval_net's (W, b) under this step's noise, for both its passes
-        online = None
-        if a.double:
-            with torch.no_grad():
-                online = self.q_from(net.apply([(w.detach(), b.detach()) for w, b in layers], next_obs))
-        out = net.apply(layers, obs)  # (K, B, A, atoms)
+        out = net(theta, obs, self.noise)  # (K, B, A, atoms)
         taken = out.gather(2, actions[:, :, None, None].expand(-1, -1, 1, out.shape[-1]))[:, :, 0]  # a_j's
         if net.atoms == 1:  # eq. (4), (5): e_j = Q(s_j, a_j) - y_j
             y = td_target_torch(
@@ -321,7 +300,6 @@ class Learner:
         self.layout = Layout(self.layout.entries, len(rows))
         self.params, self.target, self.grads = self.params[index], self.target[index], self.grads[index]
         self.optimizer.keep(index)
-        self._acting = None  # the dropped agents' weights need not stay alive until the next act
         if self.noise is not None and self.target_noise is not None:
             self.noise, self.target_noise = self.noise[list(rows)], self.target_noise[list(rows)]
             self.noise_rngs = [self.noise_rngs[r] for r in rows]

@@ -1,8 +1,7 @@
 """Eval_net and Target_net (Figure 2) as parts: layers, then a head that gives what the loss reads.
 
 A network of K stacked agents is a list of hidden layers and a head. Each part declares its named parameters
-(one agent's shapes) and gives the (W, b) its pass uses; the pass runs in torch on (K, ...) tensors, agent k only
-ever reading row k:
+(one agent's shapes) and computes its forward pass in torch on (K, ...) tensors, agent k only ever reading row k:
 
     h_0 = s;   h_l = relu(layer_l(h_{l-1}));   out = head(h_H)          layer(x) = x W + b   (Dense)
 
@@ -33,12 +32,11 @@ import torch
 from torch import nn
 
 Params = dict[str, torch.Tensor]  # name -> (K, *shape) for K stacked agents
-Weights = list[tuple[torch.Tensor, torch.Tensor]]  # each part's (W (K, in, out), b (K, 1, out)) as its pass uses them
 Layer = tuple[np.ndarray, np.ndarray]  # the numpy path's (W (K, in, out), b (K, 1, out))
 
 
 class Part(Protocol):
-    """A layer: its parameters and the (W, b) its pass x W + b uses (K stacked agents)."""
+    """A layer: its parameters and its forward pass (K stacked agents)."""
 
     name: str
     hand: bool  # the numpy fast path has this part's forward and backward
@@ -46,7 +44,7 @@ class Part(Protocol):
 
     def params(self) -> list[tuple[str, tuple[int, ...]]]: ...
     def init(self, g: torch.Generator) -> list[torch.Tensor]: ...
-    def weights(self, p: Params, noise: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor]: ...
+    def __call__(self, p: Params, x: torch.Tensor, noise: torch.Tensor | None) -> torch.Tensor: ...
 
 
 def matmul(x: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
@@ -77,8 +75,8 @@ class Dense:
         nn.init.uniform_(b, -bound, bound, generator=g)
         return [w.T.contiguous(), b[None]]
 
-    def weights(self, p: Params, noise: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor]:
-        return p[f"{self.name}.weight"], p[f"{self.name}.bias"]
+    def __call__(self, p: Params, x: torch.Tensor, noise: torch.Tensor | None) -> torch.Tensor:
+        return matmul(x, p[f"{self.name}.weight"]) + p[f"{self.name}.bias"]
 
 
 def _scaled(e: torch.Tensor) -> torch.Tensor:
@@ -108,14 +106,14 @@ class NoisyDense:
         sigma = self.sigma0 * bound
         return [w_mu, torch.full_like(w_mu, sigma), b_mu, torch.full_like(b_mu, sigma)]
 
-    def weights(self, p: Params, noise: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor]:
+    def __call__(self, p: Params, x: torch.Tensor, noise: torch.Tensor | None) -> torch.Tensor:
         n = self.name
         w, b = p[f"{n}.weight_mu"], p[f"{n}.bias_mu"]
         if noise is not None:  # (K, in + out) standard normals
             e_in, e_out = _scaled(noise[:, : self.fan_in]), _scaled(noise[:, self.fan_in :])
             w = w + p[f"{n}.weight_sigma"] * (e_in[:, :, None] * e_out[:, None, :])
             b = b + p[f"{n}.bias_sigma"] * e_out[:, None, :]
-        return w, b
+        return matmul(x, w) + b
 
 
 class Head:
@@ -128,9 +126,9 @@ class Head:
         else:
             self.layers = [make("out", width, n_actions * atoms, **kw)]
 
-    def __call__(self, weights: Weights, h: torch.Tensor) -> torch.Tensor:
+    def __call__(self, p: Params, h: torch.Tensor, noises: Sequence[torch.Tensor | None]) -> torch.Tensor:
         k, m = h.shape[:2]
-        outs = [matmul(h, w) + b for w, b in weights]
+        outs = [layer(p, h, noise) for layer, noise in zip(self.layers, noises, strict=True)]
         if not self.dueling:
             return outs[0].view(k, m, self.n_actions, self.atoms)
         # V + A - mean_a A (V and A identifiable), with the actions on the last axis: every sum over actions,
@@ -174,27 +172,17 @@ class Network:
         """One agent's initial parameters (Algorithm 1, line 2), part after part from ``g``."""
         return [t for part in self.parts for t in part.init(g)]
 
-    def weights(self, p: Params, noise: torch.Tensor | None = None) -> Weights:
-        """Each part's (W, b) for parameters ``p`` and ``noise`` (K, noise_size), or None (the noisy layers' means).
-        A dense part's are views of ``p``; a noisy part's W = mu + sigma * eps is a new tensor, valid until the
-        parameters or the noise change."""
-        out, start = [], 0
-        for part in self.parts:  # each noisy part's slice of the agent's noise sample
-            n = None if noise is None or not part.noise_size else noise[:, start : start + part.noise_size]
-            out.append(part.weights(p, n))
-            start += part.noise_size
-        return out
-
-    def apply(self, weights: Weights, x: torch.Tensor) -> torch.Tensor:
-        """Logits (K, M, actions, atoms) for inputs ``x`` (K, M, obs_dim) through layers of ``weights``."""
-        h = x
-        for w, b in weights[: len(self.hidden)]:
-            h = torch.relu(matmul(h, w) + b)
-        return self.head(weights[len(self.hidden) :], h)
-
     def __call__(self, p: Params, x: torch.Tensor, noise: torch.Tensor | None = None) -> torch.Tensor:
         """Logits (K, M, actions, atoms) for inputs ``x`` (K, M, obs_dim); ``noise`` (K, noise_size) or None."""
-        return self.apply(self.weights(p, noise), x)
+        noises: list[torch.Tensor | None] = []
+        start = 0
+        for part in self.parts:  # each noisy part's slice of the agent's noise sample
+            noises.append(None if noise is None or not part.noise_size else noise[:, start : start + part.noise_size])
+            start += part.noise_size
+        h = x
+        for layer, n in zip(self.hidden, noises, strict=False):
+            h = torch.relu(layer(p, h, n))
+        return self.head(p, h, noises[len(self.hidden) :])
 
 
 # ----------------------------------------------------------------------------------------- the layout

@@ -113,7 +113,7 @@ class Adam(Optimizer):
         m.lerp_(g, 1 - self.beta1)  # m <- b1 m + (1 - b1) g
         v.mul_(self.beta2).addcmul_(g, g, value=1 - self.beta2)
         step_size = self.lr / (1 - self.beta1**self.steps)  # bias corrections, as torch.optim.Adam
-        # sqrt(v) / sqrt(1 - b2^t) + eps into a kept buffer: a new one each step costs as much as the arithmetic.
+        # sqrt(v) / sqrt(1 - b2^t) + eps into a kept buffer: a new one each step costs about as much as the arithmetic.
         # v >= tiny changes nothing (sqrt(tiny) / sqrt(1 - b2) ~ 3e-18 is far under half an ulp of eps) and keeps
         # zeros and subnormals out of sqrt's slow path, as in RMSprop
         denom = torch.clamp_min(v, FLOAT32_TINY, out=self._scratch(v)).sqrt_()

@@ -17,9 +17,7 @@ def memory_needed(cfg: Config, obs_dim: int, n_actions: int) -> int:
     tree = 8 * 2 * (1 << SumTree(0, a.memory_size).depth) if a.prioritized else 0  # float64 nodes per agent
     replay = k * (a.memory_size * 4 * row_width(obs_dim) + tree)
     params = sum(math.prod(shape) for _, shape in network.params())
-    # weights, target, grads; the optimizer's state and its work buffer; noisy layers' W = mu + sigma * eps as acting
-    # keeps it and as the learning step builds it (each about half the parameters)
-    buffers = 3 + {"sgd": 0, "rmsprop": 2, "adam": 3}[a.optimizer] + (1 if a.noisy else 0)
+    buffers = 3 + {"sgd": 0, "rmsprop": 2, "adam": 3}[a.optimizer]  # weights, target, grads; optimizer state, work
     widest = max([obs_dim, *a.hidden, n_actions * network.atoms])
     activations = 4 * k * a.batch_size * widest * 4 * (len(a.hidden) + 2)  # forward and backward of a minibatch
     if network.atoms > 1:  # C51's projection: an atoms x atoms share matrix per transition
