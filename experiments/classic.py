@@ -348,7 +348,7 @@ def time_section(
         "|---|---|---|---|---|",
     ]
     trained: dict[Cell, float] = {}  # training seconds of each cell with all its seeds
-    rates: dict[str, list[float]] = {}  # seconds per learning step, by algo (its network sets the cost of a step)
+    rates: dict[str, list[float]] = {}  # seconds per learning step, by algo: a cell not run yet is projected at it
     for cell in cells:
         mine = [r for r in rows if r["preset"] == cell.preset and r["algo"] == cell.algo]
         if len(mine) < seeds:
