@@ -320,7 +320,8 @@ def preset_file(preset: str) -> Any:
 def learning_steps(preset: str) -> int:
     """A cell's batched learning steps, from its preset alone: the loop learns at every env step past
     ``learn_start`` that ``learn_every`` divides, ``gradient_steps`` times (one stacked update for all seeds)."""
-    a, t = preset_file(preset).agent, preset_file(preset).train
+    c = preset_file(preset)
+    a, t = c.agent, c.train
     return int((t.max_env_steps // a.learn_every - a.learn_start // a.learn_every) * a.gradient_steps)
 
 
