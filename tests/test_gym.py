@@ -160,6 +160,7 @@ def test_the_cli_trains_a_gymnasium_env_and_evaluates_it(tmp_path):
         import pygame  # noqa: F401
     except ImportError:  # classic control draws with pygame (the classic extra): without it, one line
         assert gif.returncode == 2 and "Traceback" not in gif.stderr and "--gif: CartPole-v1" in gif.stderr
+        assert "make install-classic" in gif.stderr  # the .venv has no pip: Gymnasium's own hint does not work here
     else:
         from PIL import Image
 
