@@ -2,7 +2,7 @@
 # LunarLander with RL Zoo's tuned DQN settings (for LunarLander-v2, which Gymnasium 1.x names v3), with SB3's
 # meaning for each: source https://github.com/DLR-RM/rl-baselines3-zoo/blob/master/hyperparams/dqn.yml
 # (LunarLander-v2); SB3's DQN defaults where the file sets nothing (Adam, Huber loss, max_grad_norm 10,
-# epsilon from 1.0). Needs Box2D (`make classic` installs it). RL Zoo's benchmark: 154.4 at 100k env steps.
+# epsilon from 1.0). Needs Box2D (`make install-classic` installs it). RL Zoo's benchmark: 154.4 at 100k env steps.
 env:
   id: LunarLander-v3
 agent:
