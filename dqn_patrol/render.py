@@ -334,7 +334,7 @@ def write_episode_gif(
     from PIL import Image
 
     from dqn_patrol.env.checks import SettingError
-    from dqn_patrol.env.gym_rows import INSTALL_HINT, flat, make_gym
+    from dqn_patrol.env.gym_rows import flat, make_gym, missing
 
     env = make_gym(env_id, render_mode="rgb_array")
     try:
@@ -347,8 +347,7 @@ def write_episode_gif(
             frames.append(env.render())
             done = terminated or truncated
     except gymnasium.error.DependencyNotInstalled as err:
-        first = str(err).splitlines()[0] if str(err) else "a dependency is missing"
-        raise SettingError(f"--gif: {env_id} cannot render here: {first}{INSTALL_HINT}") from None
+        raise SettingError(f"--gif: {env_id} cannot render here: {missing(err)}") from None
     finally:
         env.close()
     if frames[0] is None:

@@ -211,3 +211,16 @@ def test_the_patrol_env_keeps_its_best_greedy_patrol(tmp_path):
     assert without_times({k: v for k, v in m.items() if k not in extra}) == without_times(plain)  # it only watches
     tags = {tag for tag, _ in raw_points(tmp_path / "a")}
     assert {"eval/segments_reached", "eval/completed"} <= tags
+
+
+def test_a_missing_classic_dependency_names_this_projects_install():
+    """Gymnasium's hint is pip, which the .venv has not: pygame and Box2D (the classic extra) get make's target,
+    any other missing package Gymnasium's own line alone."""
+    from gymnasium.error import DependencyNotInstalled
+
+    from dqn_patrol.env.gym_rows import missing
+
+    for name in ("pygame is not installed", "Box2D is not installed"):
+        said = missing(DependencyNotInstalled(f'{name}, run `pip install "gymnasium[...]"`\nmore'))
+        assert said.startswith(name) and "make install-classic" in said and "more" not in said
+    assert missing(DependencyNotInstalled("MuJoCo is not installed")) == "MuJoCo is not installed"

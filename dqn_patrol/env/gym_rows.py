@@ -18,11 +18,17 @@ import numpy as np
 
 from dqn_patrol.env.checks import SettingError
 
-# Gymnasium's own hint is `pip install "gymnasium[...]"`, but the .venv that make builds has no pip; the classic
-# extra (pygame to render classic control, Box2D for LunarLander) is one make target, which trains nothing.
-INSTALL_HINT = " (in this project `make install-classic` installs the classic envs' extra: pygame and Box2D)"
-
 EVAL_SEED = 2**31  # evaluation episode i starts from reset(seed=EVAL_SEED + i): above the usual training seeds
+
+
+def missing(err: Exception) -> str:
+    """The first line of Gymnasium's DependencyNotInstalled, and where it names the classic extra's pygame or Box2D,
+    this project's way to install them: Gymnasium's hint is `pip install "gymnasium[...]"`, but the .venv that
+    make builds has no pip, and `make install-classic` trains nothing (`make classic` trains for hours)."""
+    first = str(err).splitlines()[0] if str(err) else "a dependency is missing"
+    if any(name in first.lower() for name in ("pygame", "box2d")):
+        return f"{first} (in this project `make install-classic` installs the classic extra: pygame and Box2D)"
+    return first
 
 
 def make_gym(env_id: str, render_mode: str | None = None) -> Any:
@@ -35,8 +41,7 @@ def make_gym(env_id: str, render_mode: str | None = None) -> Any:
     try:
         env = gymnasium.make(env_id, disable_env_checker=True, render_mode=render_mode)
     except gymnasium.error.DependencyNotInstalled as err:
-        first = str(err).splitlines()[0] if str(err) else "a dependency is missing"
-        raise SettingError(f"{key}={env_id}: {first}{INSTALL_HINT}") from None
+        raise SettingError(f"{key}={env_id}: {missing(err)}") from None
     except Exception as err:  # gymnasium's own errors, and an entry point's (env.id=module:Name-v0) ImportError
         first = str(err).splitlines()[0] if str(err) else type(err).__name__
         raise SettingError(f"{key}={env_id}: {first}") from None
