@@ -7,8 +7,11 @@ again, so an interrupted run continues where it stopped. Each seed's run evaluat
 ``train.eval_period`` env steps, keeps the best weights, and scores the final and the best weights on 100 greedy
 episodes (RL Zoo evaluates one final run deterministically; the best weights are Henderson et al.'s point).
 
-The report (``classic.md``, ``runs.csv``, ``curves.png``) covers every cell of the runs dir (those not run yet
-are named) and goes to ``experiments/classic/`` at 20 seeds, else beside its runs: per cell the IQM of the best
+The report (``classic.md``, ``curves.png``) covers every cell (those not run yet are named) and goes to
+``experiments/classic/`` at 20 seeds, else beside its runs. Beside it go its records, what it read from the runs:
+``runs.csv`` (per seed), ``curves.csv`` (the periodic evaluations) and ``cells.csv`` (each runner's wall). A cell
+whose runs are not all there is reported from its records, so the report outlives ``outputs/`` (not committed)
+and training one cell again replaces that cell's records alone. Per cell: the IQM of the best
 and of the final score with 95% stratified-bootstrap intervals (Agarwal et al. 2021), the median, and the share
 of seeds reaching the env's solved threshold (Gymnasium's ``reward_threshold``), beside RL Zoo's and CleanRL's
 published figures (``experiments/classic/peers.csv``, each with its source).
@@ -120,6 +123,17 @@ def read_runs(cells: list[Cell], seeds: int, runs: Path) -> list[dict[str, Any]]
     return rows
 
 
+@dataclass
+class Results:
+    """What the report reads: per-seed rows, each finished cell's per-seed evaluation curves and its runner's
+    wall (None: none on record) with whether it was resumed. From the runs dir where a cell has all its seeds
+    there, else from the records an earlier report wrote (``runs.csv``, ``curves.csv``, ``cells.csv``)."""
+
+    rows: list[dict[str, Any]]
+    curves: dict[Cell, list[dict[int, float]]]
+    walls: dict[Cell, tuple[float | None, bool]]
+
+
 RUN_COLUMNS = (
     "preset",
     "algo",
@@ -139,11 +153,93 @@ RUN_COLUMNS = (
 )
 
 
-def write_csv(rows: list[dict[str, Any]], path: Path) -> None:
-    with path.open("w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=RUN_COLUMNS, extrasaction="ignore", lineterminator="\n")
+INT_COLUMNS = {"seed", "best_eval_env_step", "env_steps", "total_training_steps", "episodes", "env_step"}
+TEXT_COLUMNS = {"preset", "algo", "env_id"}
+CURVE_COLUMNS = ("preset", "algo", "seed", "env_step", "eval_return")
+CELL_COLUMNS = ("preset", "algo", "wall_s", "resumed")
+
+
+def write_csv(rows: list[dict[str, Any]], path: Path, columns: tuple[str, ...] = RUN_COLUMNS) -> None:
+    tmp = path.with_suffix(f".{os.getpid()}.tmp")
+    with tmp.open("w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=columns, extrasaction="ignore", lineterminator="\n")
         w.writeheader()
         w.writerows(rows)
+    os.replace(tmp, path)  # a report interrupted part-way leaves the records it read whole
+
+
+def _value(column: str, text: str) -> Any:
+    if column in TEXT_COLUMNS:
+        return text
+    if column == "resumed":
+        if text not in ("True", "False"):
+            raise ValueError(f"resumed must be True or False, not {text!r}")
+        return text == "True"
+    if text == "":
+        return None
+    return int(text) if column in INT_COLUMNS else float(text)
+
+
+def read_csv(path: Path, columns: tuple[str, ...]) -> list[dict[str, Any]]:
+    """A record file's rows with their types; a bad one is one line naming the file and what it must hold."""
+    if not path.is_file():
+        return []
+    try:
+        with path.open(newline="") as f:
+            reader = csv.DictReader(f)
+            if reader.fieldnames is None or list(reader.fieldnames) != list(columns):
+                raise ValueError(f"its header must be {','.join(columns)}")
+            return [{c: _value(c, r[c]) for c in columns} for r in reader]
+    except (ValueError, TypeError, csv.Error) as err:
+        raise SystemExit(f"error: {path}: {err} (a record the report writes; rerun the cells it names)") from None
+
+
+def gather(cells: list[Cell], seeds: int, runs: Path, out: Path, timing: dict[str, float]) -> Results:
+    """Each cell from its runs where all its seeds are there, else from ``out``'s records of it, else the seeds
+    it has run (a cell part-way). Records keep a cell whose runs are gone (``outputs/`` is not committed)."""
+    disk = read_runs(cells, seeds, runs)
+    kept = read_csv(out / "runs.csv", RUN_COLUMNS)
+    kept_curves = read_csv(out / "curves.csv", CURVE_COLUMNS)
+    kept_walls = {
+        Cell(r["preset"], r["algo"]): (r["wall_s"], r["resumed"]) for r in read_csv(out / "cells.csv", CELL_COLUMNS)
+    }
+    res = Results([], {}, {})
+    for cell in cells:
+        mine = [r for r in disk if (r["preset"], r["algo"]) == (cell.preset, cell.algo)]
+        if cell_finished(cell, seeds, runs):
+            res.rows += mine
+            res.curves[cell] = [eval_curve(cell.seed_dir(runs, s, seeds)) for s in range(seeds)]
+            key = f"{cell.preset}/{cell.algo}"
+            res.walls[cell] = (timing.get(key), resumed(cell, runs))
+            continue
+        theirs = [r for r in kept if (r["preset"], r["algo"]) == (cell.preset, cell.algo)]
+        if sorted(r["seed"] for r in theirs) == list(range(seeds)):
+            res.rows += sorted(theirs, key=lambda r: r["seed"])
+            points = [r for r in kept_curves if (r["preset"], r["algo"]) == (cell.preset, cell.algo)]
+            if points:
+                res.curves[cell] = [
+                    {r["env_step"]: r["eval_return"] for r in points if r["seed"] == s} for s in range(seeds)
+                ]
+            res.walls[cell] = kept_walls.get(cell, (None, False))
+        else:
+            res.rows += mine
+    return res
+
+
+def write_records(res: Results, out: Path) -> None:
+    write_csv(res.rows, out / "runs.csv")
+    points = [
+        {"preset": c.preset, "algo": c.algo, "seed": s, "env_step": x, "eval_return": v}
+        for c, curves in res.curves.items()
+        for s, curve in enumerate(curves)
+        for x, v in sorted(curve.items())
+    ]
+    write_csv(points, out / "curves.csv", CURVE_COLUMNS)
+    walls = [
+        {"preset": c.preset, "algo": c.algo, "wall_s": "" if w is None else w, "resumed": r}
+        for c, (w, r) in res.walls.items()
+    ]
+    write_csv(walls, out / "cells.csv", CELL_COLUMNS)
 
 
 def read_peers(path: Path = OUT / "peers.csv") -> dict[str, dict[str, Any]]:
@@ -231,15 +327,16 @@ def report(cells: list[Cell], seeds: int, runs: Path, out: Path, timing: dict[st
     from dqn_patrol.analysis.figures import save_figure
 
     out.mkdir(parents=True, exist_ok=True)
-    rows = read_runs(cells, seeds, runs)
-    write_csv(rows, out / "runs.csv")
+    res = gather(cells, seeds, runs, out, timing)
+    rows = res.rows
     peers = read_peers()
     presets = [p for p in dict.fromkeys(c.preset for c in cells)]
     machine = cpu_model(platform.processor() or platform.machine())
     lines = [
         "# The DQN on classic control, beside RL Zoo and CleanRL",
         "",
-        "Generated by `python -m experiments.classic` (`make classic`) from `runs.csv`; do not edit by hand.",
+        "Generated by `python -m experiments.classic` (`make classic`) from its runs, else from the records",
+        "beside this file (`runs.csv`, `curves.csv`, `cells.csv`: what it read from the runs); do not edit by hand.",
         f"Seeds per cell: {seeds}. Machine: {machine}, {os.cpu_count()} CPUs.",
         "",
         "Each cell is one `conf/zoo/` preset (RL Zoo's tuned DQN settings, SB3's meaning) with one algo. Per seed:",
@@ -296,12 +393,24 @@ def report(cells: list[Cell], seeds: int, runs: Path, out: Path, timing: dict[st
     lines += ["## Goal", "", *(goal_lines or ["- no cell with an interval yet"]), ""]
     if missing:
         lines += [f"Not run yet: {', '.join(missing)}.", ""]
-    lines += [*time_section(cells, seeds, runs, rows, timing), "![learning curves](curves.png)", ""]
-    fig = curves_figure(cells, seeds, runs, presets)
+    lines += time_section(cells, seeds, res)
+    fig = curves_figure(res, presets)
+    lines += ["![learning curves](curves.png)", ""] if fig is not None else []
+    if lost := [f"{c.preset}/{c.algo}" for c in cells if c in res.walls and c not in res.curves]:
+        why = (
+            f"Learning curves not drawn: {', '.join(lost)}. Their runs are gone and their records hold no curves"
+            " (the records kept none before `curves.csv`); training such a cell again draws it."
+        )
+        lines += [*textwrap.wrap(why, 110), ""]
+    write_records(res, out)
     if fig is not None:
         save_figure(fig, out / "curves.png")
+    else:
+        (out / "curves.png").unlink(missing_ok=True)  # no figure of other runs beside this report
     text = "\n".join(lines)
-    (out / "classic.md").write_text(text)
+    tmp = out / f"classic.md.{os.getpid()}.tmp"
+    tmp.write_text(text)
+    os.replace(tmp, out / "classic.md")
     return text
 
 
@@ -331,9 +440,7 @@ def resumed(cell: Cell, runs: Path) -> bool:
     return log.is_file() and "] resuming " in log.read_text()
 
 
-def time_section(
-    cells: list[Cell], seeds: int, runs: Path, rows: list[dict[str, Any]], timing: dict[str, float]
-) -> list[str]:
+def time_section(cells: list[Cell], seeds: int, res: Results) -> list[str]:
     """Each trained cell's training seconds and its time per learning step, against the 20-minute target."""
     lines = [
         "## Time",
@@ -351,13 +458,14 @@ def time_section(
     trained: dict[Cell, float] = {}  # training seconds of each cell with all its seeds
     rates: dict[str, list[float]] = {}  # seconds per learning step, by algo: a cell not run yet is projected at it
     for cell in cells:
-        mine = [r for r in rows if r["preset"] == cell.preset and r["algo"] == cell.algo]
-        if len(mine) < seeds:
+        mine = [r for r in res.rows if r["preset"] == cell.preset and r["algo"] == cell.algo]
+        if cell not in res.walls:  # not all its seeds yet
             continue
         key, steps = f"{cell.preset}/{cell.algo}", learning_steps(cell.preset)
         trained[cell] = sum(float(r["operation_time_s"]) for r in mine)
         rates.setdefault(cell.algo, []).append(trained[cell] / steps)
-        wall = "n/a (resumed)" if resumed(cell, runs) else f"{timing[key]:.0f}" if key in timing else "n/a"
+        seconds, was_resumed = res.walls[cell]
+        wall = "n/a (resumed)" if was_resumed else "n/a" if seconds is None else f"{seconds:.0f}"
         lines.append(f"| {key} | {steps:,} | {trained[cell]:.0f} | {trained[cell] / steps * 1e3:.0f} | {wall} |")
     if not trained:
         return [*lines, "", "No cell trained yet.", ""]
@@ -396,7 +504,7 @@ def time_section(
     return [*lines, "", *textwrap.wrap(measured, 110), "", *textwrap.wrap(why, 110), ""]
 
 
-def curves_figure(cells: list[Cell], seeds: int, runs: Path, presets: list[str]) -> Any:
+def curves_figure(res: Results, presets: list[str]) -> Any:
     """IQM of the periodic greedy evaluations against env steps, with its 95% stratified-bootstrap band."""
     import matplotlib
 
@@ -405,13 +513,12 @@ def curves_figure(cells: list[Cell], seeds: int, runs: Path, presets: list[str])
 
     from dqn_patrol.analysis.curves import CURVE_RESAMPLES, iqm_band
 
-    shown = [p for p in presets if any(cell_finished(c, seeds, runs) for c in cells if c.preset == p)]
+    shown = [p for p in presets if any(c.preset == p for c in res.curves)]
     if not shown:
         return None
     fig, axes = plt.subplots(1, len(shown), figsize=(4.2 * len(shown), 3.4), squeeze=False)
     for ax, preset in zip(axes[0], shown, strict=True):
-        for cell in (c for c in cells if c.preset == preset and cell_finished(c, seeds, runs)):
-            curves = [eval_curve(cell.seed_dir(runs, s, seeds)) for s in range(seeds)]
+        for cell, curves in ((c, v) for c, v in res.curves.items() if c.preset == preset):
             steps, mid, lo, hi = iqm_band(curves, resamples=CURVE_RESAMPLES)
             (line,) = ax.plot(steps, mid, label=cell.algo)
             ax.fill_between(steps, lo, hi, color=line.get_color(), alpha=0.2)

@@ -178,3 +178,60 @@ def test_the_readmes_classic_table_is_the_reports():
     with (ROOT / "experiments/classic/runs.csv").open() as f:
         reported = {(r["env_id"], r["algo"]) for r in csv.DictReader(f)}
     assert shown == reported
+
+
+def test_a_cell_whose_runs_are_gone_is_reported_from_its_records(tmp_path):
+    """outputs/ is not committed: the records the report writes beside it stand in for the runs, curves too."""
+    import shutil
+
+    cell, other = Cell("cartpole", "dqn"), Cell("cartpole", "rainbow")
+    fake_runs(tmp_path / "runs", cell)
+    fake_runs(tmp_path / "runs", other, bests=[400.0, 410.0, 420.0, 430.0])
+    (cell.run_dir(tmp_path / "runs") / "train.log").write_text("[t] resuming /x at env step 31100\n")
+    out = tmp_path / "out"
+    first = report([cell, other], 4, tmp_path / "runs", out, {"cartpole/rainbow": 140.0})
+    records = {name: (out / name).read_text() for name in ("runs.csv", "curves.csv", "cells.csv")}
+    assert "| n/a (resumed) |" in first and "| 140 |" in first and "not drawn" not in first
+    shutil.rmtree(tmp_path / "runs")
+    (out / "curves.png").unlink()
+    assert report([cell, other], 4, tmp_path / "runs", out, {}) == first
+    assert {name: (out / name).read_text() for name in records} == records
+    assert (out / "curves.png").stat().st_size > 0
+    # training one cell again replaces its records alone
+    fake_runs(tmp_path / "runs", other, bests=[500.0, 500.0, 500.0, 500.0])
+    again = report([cell, other], 4, tmp_path / "runs", out, {})
+    with (out / "runs.csv").open() as f:
+        rows = list(csv.DictReader(f))
+    assert [float(r["best_score"]) for r in rows] == [*BEST, 500.0, 500.0, 500.0, 500.0]
+    assert again.split("| rainbow |", 1)[0] == first.split("| rainbow |", 1)[0]  # cartpole/dqn's row as it was
+    assert "| n/a (resumed) |" in again  # and its time, from the record
+
+
+def test_a_record_without_curves_is_named_and_no_figure_is_left_of_other_runs(tmp_path):
+    cell = Cell("cartpole", "dqn")
+    fake_runs(tmp_path / "runs", cell)
+    out = tmp_path / "out"
+    report([cell], 4, tmp_path / "runs", out, {})
+    (out / "curves.csv").write_text("preset,algo,seed,env_step,eval_return\n")
+    text = " ".join(report([cell], 4, tmp_path / "nothing", out, {}).split())
+    assert "Learning curves not drawn: cartpole/dqn. Their runs are gone" in text
+    assert "curves.png" not in text.replace("`curves.csv`", "") and not (out / "curves.png").exists()
+    assert "| dqn | 4 | " in text  # the scores still come from runs.csv
+
+
+@pytest.mark.parametrize(
+    ("name", "content", "says"),
+    [
+        ("runs.csv", "preset,algo\ncartpole,dqn\n", "its header must be preset,algo,env_id"),
+        ("cells.csv", "preset,algo,wall_s,resumed\ncartpole,dqn,12,maybe\n", "resumed must be True or False"),
+        ("curves.csv", "preset,algo,seed,env_step,eval_return\ncartpole,dqn,0,ten,1.0\n", "invalid literal"),
+    ],
+)
+def test_a_bad_record_is_one_line_naming_its_file(tmp_path, name, content, says):
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / name).write_text(content)
+    with pytest.raises(SystemExit) as err:
+        report([Cell("cartpole", "dqn")], 4, tmp_path / "runs", out, {})
+    message = str(err.value)
+    assert message.startswith(f"error: {out / name}: ") and says in message and "\n" not in message
