@@ -223,7 +223,7 @@ def test_a_record_without_curves_is_named_and_no_figure_is_left_of_other_runs(tm
     ("name", "content", "says"),
     [
         ("runs.csv", "preset,algo\ncartpole,dqn\n", "its header must be preset,algo,env_id"),
-        ("cells.csv", "preset,algo,wall_s,resumed\ncartpole,dqn,12,maybe\n", "resumed must be True or False"),
+        ("cells.csv", "preset,algo,wall_s,resumed,machine\ncartpole,dqn,12,maybe,x\n", "resumed must be True or False"),
         ("curves.csv", "preset,algo,seed,env_step,eval_return\ncartpole,dqn,0,ten,1.0\n", "invalid literal"),
     ],
 )
