@@ -9,7 +9,7 @@ episodes (RL Zoo evaluates one final run deterministically; the best weights are
 
 The report (``classic.md``, ``curves.png``) covers every cell (those not run yet are named) and goes to
 ``experiments/classic/`` at 20 seeds, else beside its runs. Beside it go its records, what it read from the runs:
-``runs.csv`` (per seed), ``curves.csv`` (the periodic evaluations) and ``cells.csv`` (each runner's wall). A cell
+``runs.csv`` (per seed), ``curves.csv`` (the periodic evaluations) and ``cells.csv`` (wall, machine). A cell
 whose runs are not all there is reported from its records, so the report outlives ``outputs/`` (not committed)
 and training one cell again replaces that cell's records alone. Per cell: the IQM of the best
 and of the final score with 95% stratified-bootstrap intervals (Agarwal et al. 2021), the median, and the share
