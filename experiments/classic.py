@@ -9,9 +9,9 @@ episodes (RL Zoo evaluates one final run deterministically; the best weights are
 
 The report (``classic.md``, ``curves.png``) covers every cell (those not run yet are named) and goes to
 ``experiments/classic/`` at 20 seeds, else beside its runs. Beside it go its records, what it read from the runs:
-``runs.csv`` (per seed), ``curves.csv`` (the periodic evaluations) and ``cells.csv`` (wall, machine). A cell
-whose runs are not all there is reported from its records, so the report outlives ``outputs/`` (not committed)
-and training one cell again replaces that cell's records alone. Per cell: the IQM of the best
+``runs.csv`` (per seed), ``curves.csv`` (the periodic evaluations) and ``cells.csv`` (wall, resumed, machine).
+A cell whose runs are not all there is reported from its records, so the report outlives ``outputs/`` (not
+committed) and training one cell again replaces that cell's records alone. Per cell: the IQM of the best
 and of the final score with 95% stratified-bootstrap intervals (Agarwal et al. 2021), the median, and the share
 of seeds reaching the env's solved threshold (Gymnasium's ``reward_threshold``), beside RL Zoo's and CleanRL's
 published figures (``experiments/classic/peers.csv``, each with its source).
@@ -32,6 +32,7 @@ import subprocess
 import sys
 import textwrap
 import time
+from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
@@ -160,13 +161,24 @@ CURVE_COLUMNS = ("preset", "algo", "seed", "env_step", "eval_return")
 CELL_COLUMNS = ("preset", "algo", "wall_s", "resumed", "machine")
 
 
+def replace_file(path: Path, write: Callable[[Path], object]) -> None:
+    """``write`` to a temporary file beside ``path``, then rename it over ``path``: never half a file."""
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    try:
+        write(tmp)
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
 def write_csv(rows: list[dict[str, Any]], path: Path, columns: tuple[str, ...] = RUN_COLUMNS) -> None:
-    tmp = path.with_suffix(f".{os.getpid()}.tmp")
-    with tmp.open("w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=columns, extrasaction="ignore", lineterminator="\n")
-        w.writeheader()
-        w.writerows(rows)
-    os.replace(tmp, path)  # a report interrupted part-way leaves the records it read whole
+    def write(tmp: Path) -> None:
+        with tmp.open("w", newline="", encoding="utf-8") as f:
+            w = csv.DictWriter(f, fieldnames=columns, extrasaction="ignore", lineterminator="\n")
+            w.writeheader()
+            w.writerows(rows)
+
+    replace_file(path, write)
 
 
 def _value(column: str, text: str) -> Any:
@@ -174,62 +186,123 @@ def _value(column: str, text: str) -> Any:
         return text
     if column == "resumed":
         if text not in ("True", "False"):
-            raise ValueError(f"resumed must be True or False, not {text!r}")
+            raise ValueError(f"True or False, not {text!r}")
         return text == "True"
     if text == "":
         return None
-    return int(text) if column in INT_COLUMNS else float(text)
+    try:
+        return int(text) if column in INT_COLUMNS else float(text)
+    except ValueError:
+        raise ValueError(f"{'an integer' if column in INT_COLUMNS else 'a number'}, not {text!r}") from None
 
 
 def read_csv(path: Path, columns: tuple[str, ...]) -> list[dict[str, Any]]:
-    """A record file's rows with their types; a bad one is one line naming the file and what it must hold."""
+    """A record file's rows with their types; a bad one is one line naming the file, the line and what it must
+    hold."""
     if not path.is_file():
         return []
+    rows = []
     try:
-        with path.open(newline="") as f:
+        with path.open(newline="", encoding="utf-8") as f:
             reader = csv.DictReader(f)
             if reader.fieldnames is None or list(reader.fieldnames) != list(columns):
                 raise ValueError(f"its header must be {','.join(columns)}")
-            return [{c: _value(c, r[c]) for c in columns} for r in reader]
-    except (ValueError, TypeError, csv.Error) as err:
-        raise SystemExit(f"error: {path}: {err} (a record the report writes; rerun the cells it names)") from None
+            for r in reader:
+                if None in r or None in r.values():
+                    raise ValueError(f"line {reader.line_num}: {len(columns)} fields expected")
+                row = {}
+                for c in columns:
+                    try:
+                        row[c] = _value(c, r[c])
+                    except ValueError as err:
+                        raise ValueError(f"line {reader.line_num}: {c} must be {err}") from None
+                rows.append(row)
+    except (ValueError, csv.Error, UnicodeDecodeError) as err:
+        raise SystemExit(
+            f"error: {path}: {err} (a record the report writes: restore it with git checkout, or delete it)"
+        ) from None
+    return rows
+
+
+@dataclass
+class Records:
+    """What earlier reports kept of their runs (``runs.csv``, ``curves.csv``, ``cells.csv`` in the report's dir)."""
+
+    out: Path
+    rows: list[dict[str, Any]]
+    curves: list[dict[str, Any]]
+    cells: dict[Cell, tuple[float | None, bool, str]]
+
+    @classmethod
+    def read(cls, out: Path) -> Records:
+        cells = read_csv(out / "cells.csv", CELL_COLUMNS)
+        return cls(
+            out,
+            read_csv(out / "runs.csv", RUN_COLUMNS),
+            read_csv(out / "curves.csv", CURVE_COLUMNS),
+            {Cell(r["preset"], r["algo"]): (r["wall_s"], r["resumed"], r["machine"]) for r in cells},
+        )
+
+    def of(self, cell: Cell, seeds: int) -> list[dict[str, Any]]:
+        """The cell's recorded rows, by seed; records that are not seeds of 0..seeds-1, each once, are refused."""
+        mine = sorted((r for r in self.rows if (r["preset"], r["algo"]) == (cell.preset, cell.algo)), key=_seed)
+        got = [r["seed"] for r in mine]
+        if len(set(got)) < len(got) or not set(got) <= set(range(seeds)):
+            raise SystemExit(
+                f"error: {self.out / 'runs.csv'}: {cell.preset}/{cell.algo} has seeds {got}, not seeds of"
+                f" 0..{seeds - 1} each once (a record the report writes: restore it with git checkout, or delete it)"
+            )
+        return mine
+
+    def curves_of(self, cell: Cell, seeds: int) -> list[dict[int, float]] | None:
+        """Each seed's recorded evaluations, or None unless every seed has some."""
+        points = [r for r in self.curves if (r["preset"], r["algo"]) == (cell.preset, cell.algo)]
+        curves = [{r["env_step"]: r["eval_return"] for r in points if r["seed"] == s} for s in range(seeds)]
+        return curves if all(curves) else None
+
+
+def _seed(row: dict[str, Any]) -> int:
+    return int(row["seed"])
 
 
 def this_machine() -> str:
-    """Where the runs of this dir ran: the report is written where they trained."""
+    """The machine this process runs on, recorded for a cell whose runs it reads (where they trained, unless the
+    runs dir was copied from another)."""
     return f"{cpu_model(platform.processor() or platform.machine())}, {os.cpu_count()} CPUs"
 
 
-def gather(cells: list[Cell], seeds: int, runs: Path, out: Path, timing: dict[str, float]) -> Results:
-    """Each cell from its runs where all its seeds are there, else from ``out``'s records of it, else the seeds
-    it has run (a cell part-way). Records keep a cell whose runs are gone (``outputs/`` is not committed)."""
+def _projected(row: dict[str, Any]) -> dict[str, Any]:
+    return {c: row.get(c) for c in RUN_COLUMNS}
+
+
+def gather(cells: list[Cell], seeds: int, runs: Path, records: Records, timing: dict[str, float]) -> Results:
+    """Each cell from its runs where all its seeds are there, else from its records where they hold every seed,
+    else the seeds it has (a cell part-way, from its runs or its records). Records keep a cell whose runs are
+    gone (``outputs/`` is not committed), and a cell part-way on disk does not replace its complete records."""
     disk = read_runs(cells, seeds, runs)
-    kept = read_csv(out / "runs.csv", RUN_COLUMNS)
-    kept_curves = read_csv(out / "curves.csv", CURVE_COLUMNS)
-    kept_walls = {
-        Cell(r["preset"], r["algo"]): (r["wall_s"], r["resumed"], r["machine"])
-        for r in read_csv(out / "cells.csv", CELL_COLUMNS)
-    }
     res = Results([], {}, {})
     for cell in cells:
         mine = [r for r in disk if (r["preset"], r["algo"]) == (cell.preset, cell.algo)]
+        theirs = records.of(cell, seeds)
         if cell_finished(cell, seeds, runs):
             res.rows += mine
-            res.curves[cell] = [eval_curve(cell.seed_dir(runs, s, seeds)) for s in range(seeds)]
+            curves = [eval_curve(cell.seed_dir(runs, s, seeds)) for s in range(seeds)]
+            if all(curves):
+                res.curves[cell] = curves
             key = f"{cell.preset}/{cell.algo}"
-            res.walls[cell] = (timing.get(key), resumed(cell, runs), this_machine())
-            continue
-        theirs = [r for r in kept if (r["preset"], r["algo"]) == (cell.preset, cell.algo)]
-        if sorted(r["seed"] for r in theirs) == list(range(seeds)):
-            res.rows += sorted(theirs, key=lambda r: r["seed"])
-            points = [r for r in kept_curves if (r["preset"], r["algo"]) == (cell.preset, cell.algo)]
-            if points:
-                res.curves[cell] = [
-                    {r["env_step"]: r["eval_return"] for r in points if r["seed"] == s} for s in range(seeds)
-                ]
-            res.walls[cell] = kept_walls.get(cell, (None, False, "unknown"))
+            same = cell in records.cells and [_projected(r) for r in mine] == theirs
+            res.walls[cell] = (  # the same runs as recorded: keep what was recorded of them
+                records.cells[cell]
+                if same and key not in timing
+                else (timing.get(key), resumed(cell, runs), this_machine())
+            )
+        elif len(theirs) == seeds:
+            res.rows += theirs
+            if (kept := records.curves_of(cell, seeds)) is not None:
+                res.curves[cell] = kept
+            res.walls[cell] = records.cells.get(cell, (None, False, "unknown"))
         else:
-            res.rows += mine
+            res.rows += mine if len(mine) >= len(theirs) else theirs
     return res
 
 
@@ -330,11 +403,12 @@ def _fmt(s: dict[str, Any]) -> str:
 
 
 def report(cells: list[Cell], seeds: int, runs: Path, out: Path, timing: dict[str, float]) -> str:
-    """``runs.csv``, ``curves.png`` and ``classic.md`` in ``out``; returns the markdown."""
+    """``classic.md``, ``curves.png`` and the records (``runs.csv``, ``curves.csv``, ``cells.csv``) in ``out``,
+    from the runs and ``out``'s records; returns the markdown."""
     from dqn_patrol.analysis.figures import save_figure
 
     out.mkdir(parents=True, exist_ok=True)
-    res = gather(cells, seeds, runs, out, timing)
+    res = gather(cells, seeds, runs, Records.read(out), timing)
     rows = res.rows
     peers = read_peers()
     presets = [p for p in dict.fromkeys(c.preset for c in cells)]
@@ -405,19 +479,18 @@ def report(cells: list[Cell], seeds: int, runs: Path, out: Path, timing: dict[st
     lines += ["![learning curves](curves.png)", ""] if fig is not None else []
     if lost := [f"{c.preset}/{c.algo}" for c in cells if c in res.walls and c not in res.curves]:
         why = (
-            f"Learning curves not drawn: {', '.join(lost)}. Their runs are gone and their records hold no curves"
-            " (the records kept none before `curves.csv`); training such a cell again draws it."
+            f"Learning curves not drawn: {', '.join(lost)}: not every seed has periodic evaluations in its runs or"
+            " records (the records kept none before `curves.csv`, whose cells' runs are gone); training such a"
+            " cell again draws it."
         )
         lines += [*textwrap.wrap(why, 110), ""]
-    write_records(res, out)
+    text = "\n".join(lines)
     if fig is not None:
         save_figure(fig, out / "curves.png")
     else:
         (out / "curves.png").unlink(missing_ok=True)  # no figure of other runs beside this report
-    text = "\n".join(lines)
-    tmp = out / f"classic.md.{os.getpid()}.tmp"
-    tmp.write_text(text)
-    os.replace(tmp, out / "classic.md")
+    write_records(res, out)
+    replace_file(out / "classic.md", lambda tmp: tmp.write_text(text, encoding="utf-8"))
     return text
 
 
@@ -545,7 +618,9 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--jobs", type=int, default=2, help="cells at a time (default 2: one per CPU)")
     parser.add_argument("--runs", type=Path, default=None, help="where the runs go (default outputs/classic/seeds<S>)")
     parser.add_argument("--out", type=Path, default=None, help="the report's dir (default: see the module doc)")
-    parser.add_argument("--report-only", action="store_true", help="write the report from the runs there are")
+    parser.add_argument(
+        "--report-only", action="store_true", help="write the report from the runs and records there are"
+    )
     args = parser.parse_args(argv)
     presets, algos = args.presets.split(","), args.algos.split(",")
     bad = [p for p in presets if p not in PRESETS] + [a for a in algos if a not in ALGOS]
@@ -560,6 +635,9 @@ def main(argv: list[str] | None = None) -> None:
         timing_path = runs / "timing.json"
         timing = json.loads(timing_path.read_text()) if timing_path.is_file() else {}
     else:
+        records = Records.read(out)  # a bad record is refused before hours of training, not after
+        for cell in every:
+            records.of(cell, args.seeds)
         timing = run_cells(cells, args.seeds, runs, args.jobs)
     report(every, args.seeds, runs, out, timing)
     print(f"report: {out / 'classic.md'}")

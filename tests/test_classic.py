@@ -214,7 +214,7 @@ def test_a_record_without_curves_is_named_and_no_figure_is_left_of_other_runs(tm
     report([cell], 4, tmp_path / "runs", out, {})
     (out / "curves.csv").write_text("preset,algo,seed,env_step,eval_return\n")
     text = " ".join(report([cell], 4, tmp_path / "nothing", out, {}).split())
-    assert "Learning curves not drawn: cartpole/dqn. Their runs are gone" in text
+    assert "Learning curves not drawn: cartpole/dqn: not every seed has periodic evaluations" in text
     assert "curves.png" not in text.replace("`curves.csv`", "") and not (out / "curves.png").exists()
     assert "| dqn | 4 | " in text  # the scores still come from runs.csv
 
@@ -223,8 +223,9 @@ def test_a_record_without_curves_is_named_and_no_figure_is_left_of_other_runs(tm
     ("name", "content", "says"),
     [
         ("runs.csv", "preset,algo\ncartpole,dqn\n", "its header must be preset,algo,env_id"),
-        ("cells.csv", "preset,algo,wall_s,resumed,machine\ncartpole,dqn,12,maybe,x\n", "resumed must be True or False"),
-        ("curves.csv", "preset,algo,seed,env_step,eval_return\ncartpole,dqn,0,ten,1.0\n", "invalid literal"),
+        ("cells.csv", "preset,algo,wall_s,resumed,machine\ncartpole,dqn,12,maybe,x\n", "line 2: resumed must be True"),
+        ("cells.csv", "preset,algo,wall_s,resumed,machine\ncartpole,dqn,12\n", "line 2: 5 fields expected"),
+        ("curves.csv", "preset,algo,seed,env_step,eval_return\ncartpole,dqn,0,ten,1.0\n", "env_step must be an int"),
     ],
 )
 def test_a_bad_record_is_one_line_naming_its_file(tmp_path, name, content, says):
@@ -235,3 +236,32 @@ def test_a_bad_record_is_one_line_naming_its_file(tmp_path, name, content, says)
         report([Cell("cartpole", "dqn")], 4, tmp_path / "runs", out, {})
     message = str(err.value)
     assert message.startswith(f"error: {out / name}: ") and says in message and "\n" not in message
+
+
+def test_complete_records_beat_a_cell_part_way_and_bad_seeds_are_refused(tmp_path):
+    import shutil
+
+    cell = Cell("cartpole", "dqn")
+    fake_runs(tmp_path / "runs", cell)
+    out = tmp_path / "out"
+    first = report([cell], 4, tmp_path / "runs", out, {})
+    shutil.rmtree(cell.run_dir(tmp_path / "runs") / "seed3")  # training it again, part-way
+    assert report([cell], 4, tmp_path / "runs", out, {}) == first
+    rows = (out / "runs.csv").read_text().splitlines()
+    (out / "runs.csv").write_text("\n".join([*rows, rows[1]]) + "\n")  # seed 0 twice
+    with pytest.raises(SystemExit, match=r"runs.csv: cartpole/dqn has seeds \[0, 0, 1, 2, 3\], not seeds of 0..3"):
+        main(
+            [
+                "--seeds",
+                "4",
+                "--presets",
+                "cartpole",
+                "--algos",
+                "dqn",
+                "--runs",
+                str(tmp_path / "runs"),
+                "--out",
+                str(out),
+            ]
+        )
+    assert (cell.run_dir(tmp_path / "runs") / "seed3").exists() is False  # refused before training anything
