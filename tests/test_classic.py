@@ -265,3 +265,21 @@ def test_complete_records_beat_a_cell_part_way_and_bad_seeds_are_refused(tmp_pat
             ]
         )
     assert (cell.run_dir(tmp_path / "runs") / "seed3").exists() is False  # refused before training anything
+
+
+def test_the_committed_report_is_what_its_records_give(tmp_path):
+    """experiments/classic/ is generated, never edited: its records alone rewrite classic.md as committed."""
+    import shutil
+
+    import experiments.classic as classic
+    from tests.conftest import ROOT
+
+    for name in ("runs.csv", "curves.csv", "cells.csv"):
+        shutil.copy(ROOT / "experiments/classic" / name, (tmp_path / name))
+    cells = [Cell(p, a) for p in classic.PRESETS for a in classic.ALGOS]
+    text = report(cells, classic.SEEDS, tmp_path / "no-runs", tmp_path, {})
+    assert text == (ROOT / "experiments/classic/classic.md").read_text()
+    drawn = "![learning curves](curves.png)" in text
+    assert drawn == (ROOT / "experiments/classic/curves.png").is_file() == (tmp_path / "curves.png").is_file()
+    for name in ("runs.csv", "curves.csv", "cells.csv"):  # and writes them back as they were
+        assert (tmp_path / name).read_text() == (ROOT / "experiments/classic" / name).read_text(), name
