@@ -25,6 +25,7 @@ from __future__ import annotations
 import argparse
 import csv
 import functools
+import io
 import json
 import os
 import platform
@@ -32,7 +33,6 @@ import subprocess
 import sys
 import textwrap
 import time
-from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
@@ -85,6 +85,8 @@ def cell_finished(cell: Cell, seeds: int, runs: Path) -> bool:
 
 def run_cells(cells: list[Cell], seeds: int, runs: Path, jobs: int) -> dict[str, float]:
     """Train the cells not finished yet, ``jobs`` at a time; each trained cell's wall seconds (``timing.json``)."""
+    from dqn_patrol.analysis.aggregate import atomic_bytes
+
     runs.mkdir(parents=True, exist_ok=True)
     timing_path = runs / "timing.json"
     timing: dict[str, float] = json.loads(timing_path.read_text()) if timing_path.is_file() else {}
@@ -100,9 +102,7 @@ def run_cells(cells: list[Cell], seeds: int, runs: Path, jobs: int) -> dict[str,
             if rc == 0:  # read again: another runner on the same dir may have added its cells
                 timing = json.loads(timing_path.read_text()) if timing_path.is_file() else {}
                 timing[key] = timing.get(key, 0.0) + wall
-                tmp = timing_path.with_suffix(f".{os.getpid()}.tmp")
-                tmp.write_text(json.dumps(timing, indent=2, sort_keys=True))
-                os.replace(tmp, timing_path)
+                atomic_bytes(timing_path, json.dumps(timing, indent=2, sort_keys=True).encode())
             else:
                 failed.append(key)
     if failed:
@@ -161,24 +161,14 @@ CURVE_COLUMNS = ("preset", "algo", "seed", "env_step", "eval_return")
 CELL_COLUMNS = ("preset", "algo", "wall_s", "resumed", "machine")
 
 
-def replace_file(path: Path, write: Callable[[Path], object]) -> None:
-    """``write`` to a temporary file beside ``path``, then rename it over ``path``: never half a file."""
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    try:
-        write(tmp)
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
-
-
 def write_csv(rows: list[dict[str, Any]], path: Path, columns: tuple[str, ...] = RUN_COLUMNS) -> None:
-    def write(tmp: Path) -> None:
-        with tmp.open("w", newline="", encoding="utf-8") as f:
-            w = csv.DictWriter(f, fieldnames=columns, extrasaction="ignore", lineterminator="\n")
-            w.writeheader()
-            w.writerows(rows)
+    from dqn_patrol.analysis.aggregate import atomic_bytes
 
-    replace_file(path, write)
+    text = io.StringIO()
+    w = csv.DictWriter(text, fieldnames=columns, extrasaction="ignore", lineterminator="\n")
+    w.writeheader()
+    w.writerows(rows)
+    atomic_bytes(path, text.getvalue().encode())
 
 
 def _value(column: str, text: str) -> Any:
@@ -245,7 +235,9 @@ class Records:
 
     def of(self, cell: Cell, seeds: int) -> list[dict[str, Any]]:
         """The cell's recorded rows, by seed; records that are not seeds of 0..seeds-1, each once, are refused."""
-        mine = sorted((r for r in self.rows if (r["preset"], r["algo"]) == (cell.preset, cell.algo)), key=_seed)
+        mine = sorted(
+            (r for r in self.rows if (r["preset"], r["algo"]) == (cell.preset, cell.algo)), key=lambda r: r["seed"]
+        )
         got = [r["seed"] for r in mine]
         if len(set(got)) < len(got) or not set(got) <= set(range(seeds)):
             raise SystemExit(
@@ -259,10 +251,6 @@ class Records:
         points = [r for r in self.curves if (r["preset"], r["algo"]) == (cell.preset, cell.algo)]
         curves = [{r["env_step"]: r["eval_return"] for r in points if r["seed"] == s} for s in range(seeds)]
         return curves if all(curves) else None
-
-
-def _seed(row: dict[str, Any]) -> int:
-    return int(row["seed"])
 
 
 def this_machine() -> str:
@@ -405,6 +393,7 @@ def _fmt(s: dict[str, Any]) -> str:
 def report(cells: list[Cell], seeds: int, runs: Path, out: Path, timing: dict[str, float]) -> str:
     """``classic.md``, ``curves.png`` and the records (``runs.csv``, ``curves.csv``, ``cells.csv``) in ``out``,
     from the runs and ``out``'s records; returns the markdown."""
+    from dqn_patrol.analysis.aggregate import atomic_bytes
     from dqn_patrol.analysis.figures import save_figure
 
     out.mkdir(parents=True, exist_ok=True)
@@ -490,7 +479,7 @@ def report(cells: list[Cell], seeds: int, runs: Path, out: Path, timing: dict[st
     else:
         (out / "curves.png").unlink(missing_ok=True)  # no figure of other runs beside this report
     write_records(res, out)
-    replace_file(out / "classic.md", lambda tmp: tmp.write_text(text, encoding="utf-8"))
+    atomic_bytes(out / "classic.md", text.encode())
     return text
 
 

@@ -16,9 +16,14 @@ from dqn_patrol.analysis.sweep import METRICS_FILE, load_sweep, relative
 
 
 def atomic_bytes(path: Path, data: bytes) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_bytes(data)
-    os.replace(tmp, path)
+    """Write ``path`` whole or not at all: a temporary file of this process beside it, then a rename; a failed
+    write leaves no temporary file."""
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    try:
+        tmp.write_bytes(data)
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
 
 
 def _columns(jobs: list[Job]) -> list[str]:
